@@ -1,0 +1,32 @@
+# Two commands do all the set-up on a fresh machine:
+#   make dry-run   fly the virtual swarm through the whole stack and write logs/<timestamp>.mcap
+#   make test      run the whole test suite (what .ci/run calls)
+# Each creates the virtual environment when it is missing.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: dry-run test bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml setup.py constraints-cpu.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints-cpu.txt -e '.[test]'
+	touch $(STAMP)
+
+dry-run: $(STAMP)
+	$(BIN)/cfswarm dry-run
+
+# pytest's exit code 5 (no tests collected) fails here like any other failure.
+test: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
+
+bench: $(STAMP)
+	for script in bench/*.py; do $(BIN)/python $$script || exit 1; done
+
+clean:
+	rm -rf $(VENV) build *.egg-info

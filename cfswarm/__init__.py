@@ -1,0 +1,8 @@
+"""cfswarm: a ground station for a Crazyflie swarm flying distributed-GP target search.
+
+The subpackages live in the repository's top-level folders (see setup.py):
+`cfswarm.consensus` (consensus/), `cfswarm.policy` (policy/), `cfswarm.mocap` (mocap/) and
+`cfswarm.deploy` (deploy/).
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,3 @@
+from cfswarm.deploy.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Vehicle links: one interface (base.VehicleLink), with cflib and MAVLink behind it."""

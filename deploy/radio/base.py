@@ -1,0 +1,77 @@
+"""The vehicle-link interface the ground-station loop talks to, whatever flies behind it.
+
+Everything here is in the lab frame (ENU metres, radians for yaw unless a name says deg). A backend
+converts to its own frame (cflib: the Crazyflie's world frame is the mocap frame; MAVLink: NED).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+Vector3 = tuple[float, float, float]
+Quaternion = tuple[float, float, float, float]  # x, y, z, w
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What a vehicle last reported; None where it has not reported that figure yet."""
+
+    t_ns: int
+    connected: bool
+    position: Vector3 | None = None
+    velocity: Vector3 | None = None
+    battery_v: float | None = None
+    battery_level: int | None = None
+    supervisor: int | None = None
+    armed: bool | None = None
+    flying: bool | None = None
+    locked: bool | None = None
+    link_latency_ms: float | None = None
+
+
+class LinkError(RuntimeError):
+    """A vehicle could not be reached or refused a command; the message names the vehicle and the fix."""
+
+
+class VehicleLink(Protocol):
+    """One vehicle. Every send is non-blocking and fire-and-forget unless its docstring says otherwise."""
+
+    name: str
+
+    def connect(self, timeout_s: float) -> None:
+        """Open the link and fetch what the backend needs; raises LinkError naming the vehicle."""
+
+    def close(self) -> None: ...
+
+    def send_pose(self, position: Vector3, quaternion: Quaternion | None) -> None:
+        """External pose for the onboard estimator; quaternion None means position only."""
+
+    def send_velocity(self, velocity: Vector3, yaw_rate_deg_s: float = 0.0) -> None: ...
+
+    def send_position(self, position: Vector3, yaw_deg: float = 0.0) -> None: ...
+
+    def takeoff(self, height_m: float, duration_s: float) -> None: ...
+
+    def land(self, duration_s: float) -> None: ...
+
+    def stop(self) -> None:
+        """Motors off now (a controlled stop, not a latch)."""
+
+    def emergency_stop(self) -> None:
+        """Latching stop: the vehicle needs a reboot to fly again."""
+
+    def keep_alive(self) -> None:
+        """Feed the vehicle's emergency-stop watchdog (arms it on first call)."""
+
+    def telemetry(self) -> Telemetry: ...
+
+
+class SwarmLinks(Protocol):
+    """Connects many links at once (in parallel, with whatever caching the backend has)."""
+
+    links: Sequence[VehicleLink]
+
+    def connect_all(self, timeout_s: float) -> None: ...
+
+    def close_all(self) -> None: ...
