@@ -25,3 +25,27 @@ class MocapFrame:
     t_ns: int
     bodies: dict[str, BodyPose] = field(default_factory=dict)
     frame_number: int = -1
+
+
+def frame_to_dict(frame: MocapFrame) -> dict:
+    """The JSON form of a frame, as the flight log's `/mocap/frame` channel stores it.
+
+    Python's json writes floats with repr(), so a frame survives the round trip bit for bit,
+    which replay relies on.
+    """
+    return {
+        "t_ns": frame.t_ns,
+        "frame_number": frame.frame_number,
+        "bodies": {
+            name: {"position": list(pose.position), "quaternion": list(pose.quaternion), "tracked": pose.tracked}
+            for name, pose in frame.bodies.items()
+        },
+    }
+
+
+def frame_from_dict(data: dict) -> MocapFrame:
+    bodies = {
+        name: BodyPose(tuple(body["position"]), tuple(body["quaternion"]), bool(body["tracked"]))
+        for name, body in data["bodies"].items()
+    }
+    return MocapFrame(int(data["t_ns"]), bodies, int(data.get("frame_number", -1)))

@@ -10,8 +10,9 @@ Layout of the block: u64 sequence, u32 body count, u32 pad, then per body a 32-b
 
 from __future__ import annotations
 
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import resource_tracker, shared_memory
 
 import numpy as np
@@ -35,6 +36,9 @@ class TruthBoard:
     shm: shared_memory.SharedMemory
     names: tuple[str, ...]
     owner: bool
+    # Several simulators of one dry-run (Crazyflies, MAVLink vehicles) may write their own bodies
+    # from their own threads; the seqlock needs one writer at a time.
+    _write_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @classmethod
     def create(cls, names: list[str], block_name: str | None = None) -> "TruthBoard":
@@ -78,13 +82,14 @@ class TruthBoard:
 
     def write(self, poses: dict[str, BodyPose]) -> None:
         """Publish the poses of the named bodies; bodies not given keep their last pose."""
-        seq = self._sequence()
-        seq[0] += 1  # odd: write in progress
-        for i, name in enumerate(self.names):
-            pose = poses.get(name)
-            if pose is not None:
-                self._values_view(self.shm.buf, i)[:] = (*pose.position, *pose.quaternion, float(pose.tracked))
-        seq[0] += 1
+        with self._write_lock:
+            seq = self._sequence()
+            seq[0] += 1  # odd: write in progress
+            for i, name in enumerate(self.names):
+                pose = poses.get(name)
+                if pose is not None:
+                    self._values_view(self.shm.buf, i)[:] = (*pose.position, *pose.quaternion, float(pose.tracked))
+            seq[0] += 1
 
     def read(self, timeout_s: float = 0.1) -> dict[str, BodyPose]:
         """A consistent snapshot of every body; retries while the writer is mid-update."""

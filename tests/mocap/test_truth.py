@@ -32,3 +32,12 @@ def test_truth_board_crosses_processes_and_survives_a_reader_exit():
 def test_truth_board_refuses_names_that_do_not_fit():
     with pytest.raises(ValueError, match="longer than 32 bytes"):
         TruthBoard.create(["x" * 33])
+
+
+def test_frame_json_round_trip_is_bit_exact():
+    import json
+
+    from cfswarm.mocap.frame import MocapFrame, frame_from_dict, frame_to_dict
+
+    frame = MocapFrame(123, {"cf1": BodyPose((0.1 + 0.2, 1 / 3, -2.5e-17), (0.0, 0.0, 0.0, 1.0), False)}, 7)
+    assert frame_from_dict(json.loads(json.dumps(frame_to_dict(frame)))) == frame
