@@ -1,0 +1,513 @@
+"""The flight configuration: one TOML file per flight, validated on load into frozen dataclasses.
+
+Every key that carries a unit says so in its name (`half_size_m`, `max_speed_m_s`, `battery_warning_v`),
+so a value is always a plain number. Everything is in the lab frame (ENU metres) except what the names
+say otherwise; the workspace section maps the lab onto the policy's `[-1, 1]^2`.
+
+Validation collects every problem before it raises, and each one names the key, the value it found and
+what is allowed, so that one run of `cfswarm check` shows everything to fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import ipaddress
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+BACKENDS = ("crazyflie", "mavlink")
+MOCAP_TYPES = ("vicon", "optitrack", "qualisys", "vrpn")
+TARGET_MOTIONS = ("static", "linear", "circle")
+BASELINE_POLICIES = ("classical", "hover", "random")
+RECORD_GROUPS = (
+    "mocap", "telemetry", "sensor", "consensus", "maps", "observations", "actions", "setpoints", "scene", "events",
+)
+CRAZYFLIE_URI_SCHEMES = ("radio://", "udp://", "usb://", "debug://")
+MAVLINK_URL_PREFIXES = ("udp:", "udpin:", "udpout:", "tcp:", "tcpin:", "serial:", "/dev/")
+
+
+class ConfigError(ValueError):
+    """A flight configuration that cannot fly; `problems` lists every finding, one line each."""
+
+    def __init__(self, source: str, problems: list[str]):
+        self.source = source
+        self.problems = problems
+        lines = "\n".join(f"  - {p}" for p in problems)
+        super().__init__(f"{source}: {len(problems)} problem(s) in the flight configuration:\n{lines}")
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    name: str
+    uri: str
+    rigid_body: str
+    backend: str = "crazyflie"
+    mavlink_system_id: int | None = None
+    signing_key_file: str | None = None
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    type: str
+    host: str
+    # libmotioncapture takes string values only; numbers and booleans in the file are converted.
+    options: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    """The square `centre_m +- half_size_m` of the lab is the policy's `[-1, 1]^2`."""
+
+    centre_m: tuple[float, float]
+    half_size_m: float
+    altitude_m: float
+    # Lab seconds per policy step: the policy was trained with a step of MPE_DT policy-time units.
+    policy_step_s: float
+
+    def to_policy(self, xy_m: tuple[float, float]) -> tuple[float, float]:
+        return ((xy_m[0] - self.centre_m[0]) / self.half_size_m, (xy_m[1] - self.centre_m[1]) / self.half_size_m)
+
+    def to_lab(self, xy_p: tuple[float, float]) -> tuple[float, float]:
+        return (self.centre_m[0] + xy_p[0] * self.half_size_m, self.centre_m[1] + xy_p[1] * self.half_size_m)
+
+    def contains(self, xy_m: tuple[float, float]) -> bool:
+        return all(abs(xy_m[k] - self.centre_m[k]) <= self.half_size_m for k in range(2))
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    position_m: tuple[float, float]
+    amplitude: float = 1.0
+    motion: str = "static"
+    velocity_m_s: tuple[float, float] = (0.0, 0.0)  # motion "linear": reflects off the workspace edges
+    radius_m: float = 0.0  # motion "circle": about position_m
+    period_s: float = 0.0  # motion "circle"
+
+
+@dataclass(frozen=True)
+class ObstacleConfig:
+    position_m: tuple[float, float]
+    radius_m: float = 0.2
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    targets: tuple[TargetConfig, ...]
+    obstacles: tuple[ObstacleConfig, ...] = ()
+    d_comm_m: float = 4.0
+    policy: str = "classical"
+    duration_s: float = 20.0
+    sigma_n: float = 0.1
+    seed: int = 0
+    consensus_rounds: int = 1
+    takeoff_duration_s: float = 2.5
+    land_duration_s: float = 2.5
+    setpoint_rate_hz: float = 20.0
+
+    @property
+    def baseline(self) -> bool:
+        return self.policy in BASELINE_POLICIES
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    geofence_min_m: tuple[float, float, float]
+    geofence_max_m: tuple[float, float, float]
+    min_separation_m: float = 0.3
+    max_speed_m_s: float = 0.5
+    max_accel_m_s2: float = 1.0
+    battery_warning_v: float = 3.5
+    battery_critical_v: float = 3.2
+    mocap_stale_s: float = 0.25
+    link_timeout_s: float = 0.5
+    estimator_tolerance_m: float = 0.1
+
+    def inside_geofence(self, xyz: tuple[float, float, float]) -> bool:
+        return all(self.geofence_min_m[k] <= xyz[k] <= self.geofence_max_m[k] for k in range(3))
+
+
+@dataclass(frozen=True)
+class LoggingConfig:
+    folder: str = "logs"
+    record: tuple[str, ...] = RECORD_GROUPS
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    vehicles: tuple[VehicleConfig, ...]
+    mocap: MocapConfig
+    workspace: WorkspaceConfig
+    mission: MissionConfig
+    safety: SafetyConfig
+    logging: LoggingConfig = LoggingConfig()
+    name: str = "flight"
+
+    @property
+    def policy_steps(self) -> int:
+        return max(1, round(self.mission.duration_s / self.workspace.policy_step_s))
+
+    def records(self, group: str) -> bool:
+        return group in self.logging.record
+
+
+# ---------------------------------------------------------------------------------------------------
+# Reading and checking tables
+
+
+_MISSING = object()
+_UNIT_WORDS = {"m": "metres", "s": "seconds", "v": "volts", "m_s": "m/s", "m_s2": "m/s^2", "hz": "Hz"}
+
+
+def _unit_of(key: str) -> str:
+    for suffix in sorted(_UNIT_WORDS, key=len, reverse=True):
+        if key.endswith("_" + suffix):
+            return _UNIT_WORDS[suffix]
+    return ""
+
+
+class _Table:
+    """One TOML table: typed getters that record a problem (and return None) instead of raising."""
+
+    def __init__(self, data: Any, path: str, problems: list[str]):
+        self.path = path
+        self.problems = problems
+        self.ok = isinstance(data, dict)
+        if not self.ok:
+            self.problem(path, data, "a table")
+        self.data = data if self.ok else {}
+        self._used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def problem(self, key: str, value: Any, allowed: str) -> None:
+        shown = "missing" if value is _MISSING else f"= {value!r}"
+        self.problems.append(f"{key} {shown}: expected {allowed}")
+
+    def _get(self, name: str, default: Any) -> Any:
+        self._used.add(name)
+        value = self.data.get(name, _MISSING)
+        if value is _MISSING and default is _MISSING:
+            self.problem(self.key(name), value, "a value (this key is required)")
+        return value
+
+    def number(self, name: str, default: Any = _MISSING, low: float = -math.inf, high: float = math.inf,
+               low_open: bool = False) -> float | None:
+        value = self._get(name, default)
+        if value is _MISSING:
+            return default if default is not _MISSING else None
+        number = self._as_number(name, value, low, high, low_open)
+        return number
+
+    def _as_number(self, key_name: str, value: Any, low: float, high: float, low_open: bool,
+                   shown_key: str | None = None) -> float | None:
+        shown_key = shown_key or self.key(key_name)
+        unit = _unit_of(key_name)
+        bracket = "(" if low_open else "["
+        allowed = f"a number in {bracket}{low:g}, {high:g}]" + (f" {unit}" if unit else "")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            hint = f" (the unit, {unit}, is in the key's name: write a plain number)" if isinstance(value, str) and unit else ""
+            self.problem(shown_key, value, allowed + hint)
+            return None
+        value = float(value)
+        if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
+            self.problem(shown_key, value, allowed)
+            return None
+        return value
+
+    def integer(self, name: str, default: Any = _MISSING, low: int = 0, high: int = 2**63 - 1) -> int | None:
+        value = self._get(name, default)
+        if value is _MISSING:
+            return default if default is not _MISSING else None
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            self.problem(self.key(name), value, f"an integer in [{low}, {high}]")
+            return None
+        return value
+
+    def string(self, name: str, default: Any = _MISSING, choices: tuple[str, ...] | None = None) -> str | None:
+        value = self._get(name, default)
+        if value is _MISSING:
+            return default if default is not _MISSING else None
+        if not isinstance(value, str) or not value or (choices and value not in choices):
+            self.problem(self.key(name), value, f"one of {', '.join(choices)}" if choices else "a non-empty string")
+            return None
+        return value
+
+    def vector(self, name: str, length: int, default: Any = _MISSING, low: float = -math.inf,
+               high: float = math.inf) -> tuple[float, ...] | None:
+        value = self._get(name, default)
+        if value is _MISSING:
+            return default if default is not _MISSING else None
+        unit = _unit_of(name)
+        if not isinstance(value, list) or len(value) != length:
+            self.problem(self.key(name), value, f"a list of {length} numbers" + (f" in {unit}" if unit else ""))
+            return None
+        numbers = [self._as_number(name, v, low, high, False, f"{self.key(name)}[{k}]") for k, v in enumerate(value)]
+        return None if any(n is None for n in numbers) else tuple(numbers)
+
+    def table(self, name: str, required: bool = True) -> "_Table":
+        value = self._get(name, _MISSING if required else {})
+        return _Table({} if value is _MISSING else value, self.key(name), self.problems)
+
+    def tables(self, name: str, required: bool = True) -> list["_Table"]:
+        value = self._get(name, _MISSING if required else [])
+        if value is _MISSING:
+            return []
+        if not isinstance(value, list):
+            self.problem(self.key(name), value, f"an array of tables ([[{self.key(name)}]])")
+            return []
+        return [_Table(item, f"{self.key(name)}[{k}]", self.problems) for k, item in enumerate(value)]
+
+    def raw(self, name: str, default: Any) -> Any:
+        value = self._get(name, default)
+        return default if value is _MISSING else value
+
+    def done(self) -> None:
+        """Unknown keys are problems: a typo must not silently fall back to a default."""
+        for name in self.data:
+            if name not in self._used:
+                close = difflib.get_close_matches(name, self._used, n=1)
+                hint = f"did you mean {close[0]!r}?" if close else f"known keys: {', '.join(sorted(self._used))}"
+                self.problems.append(f"{self.key(name)}: unknown key ({hint})")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Sections
+
+
+def _vehicle(t: _Table, base_dir: Path) -> VehicleConfig | None:
+    name = t.string("name")
+    uri = t.string("uri")
+    rigid_body = t.string("rigid_body", default=name)
+    backend = t.string("backend", default="crazyflie", choices=BACKENDS)
+    system_id = t.integer("mavlink_system_id", default=None, low=1, high=255)
+    key_file = t.string("signing_key_file", default=None)
+    t.done()
+    if uri and backend == "crazyflie" and not uri.startswith(CRAZYFLIE_URI_SCHEMES):
+        t.problem(t.key("uri"), uri, f"a cflib URI starting with one of {', '.join(CRAZYFLIE_URI_SCHEMES)}")
+    if backend == "mavlink":
+        if uri and not uri.startswith(MAVLINK_URL_PREFIXES):
+            t.problem(t.key("uri"), uri, f"a pymavlink URL starting with one of {', '.join(MAVLINK_URL_PREFIXES)}")
+        if system_id is None and "mavlink_system_id" not in t.data:
+            t.problem(t.key("mavlink_system_id"), _MISSING, "the vehicle's MAVLink system id (1-255)")
+    elif system_id is not None or key_file is not None:
+        t.problems.append(f"{t.key('backend')} = {backend!r}: mavlink_system_id and signing_key_file "
+                          "need backend = \"mavlink\"")
+    if key_file is not None:
+        resolved = (base_dir / key_file).resolve()
+        if not resolved.is_file():
+            t.problem(t.key("signing_key_file"), key_file, f"an existing file (looked for {resolved})")
+        key_file = str(resolved)
+    if None in (name, uri, rigid_body, backend):
+        return None
+    return VehicleConfig(name, uri, rigid_body, backend, system_id, key_file)
+
+
+def _mocap(t: _Table) -> MocapConfig | None:
+    kind = t.string("type", choices=MOCAP_TYPES)
+    host = t.string("host")
+    options_table = t.raw("options", {})
+    t.done()
+    options: dict[str, str] = {}
+    if not isinstance(options_table, dict):
+        t.problem(t.key("options"), options_table, "a table of name = value options for libmotioncapture")
+    else:
+        for name, value in options_table.items():
+            if isinstance(value, (dict, list)):
+                t.problem(f"{t.key('options')}.{name}", value, "a string, number or boolean")
+            else:
+                options[name] = str(value).lower() if isinstance(value, bool) else str(value)
+    if kind == "optitrack" and host:
+        # libmotioncapture passes the host to boost make_address, which accepts only IP literals.
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            t.problem(t.key("host"), host, "an IP address for optitrack (libmotioncapture does not resolve names)")
+    if kind is None or host is None:
+        return None
+    return MocapConfig(kind, host, options)
+
+
+def _workspace(t: _Table) -> WorkspaceConfig | None:
+    centre = t.vector("centre_m", 2, default=(0.0, 0.0))
+    half = t.number("half_size_m", low=0.0, high=50.0, low_open=True)
+    altitude = t.number("altitude_m", low=0.0, high=10.0, low_open=True)
+    step = t.number("policy_step_s", low=0.01, high=5.0)
+    t.done()
+    if None in (centre, half, altitude, step):
+        return None
+    return WorkspaceConfig(centre, half, altitude, step)
+
+
+def _target(t: _Table) -> TargetConfig | None:
+    position = t.vector("position_m", 2)
+    amplitude = t.number("amplitude", default=1.0, low=0.0, high=100.0, low_open=True)
+    motion = t.string("motion", default="static", choices=TARGET_MOTIONS)
+    velocity = t.vector("velocity_m_s", 2, default=(0.0, 0.0), low=-5.0, high=5.0)
+    radius = t.number("radius_m", default=0.0, low=0.0, high=50.0)
+    period = t.number("period_s", default=0.0, low=0.0, high=1e5)
+    t.done()
+    if motion == "circle" and (not radius or not period):
+        t.problems.append(f"{t.key('motion')} = 'circle': needs radius_m > 0 and period_s > 0")
+    if motion == "linear" and velocity == (0.0, 0.0):
+        t.problems.append(f"{t.key('motion')} = 'linear': needs a non-zero velocity_m_s")
+    if None in (position, amplitude, motion, velocity, radius, period):
+        return None
+    return TargetConfig(position, amplitude, motion, velocity, radius, period)
+
+
+def _obstacle(t: _Table) -> ObstacleConfig | None:
+    position = t.vector("position_m", 2)
+    radius = t.number("radius_m", default=0.2, low=0.0, high=50.0, low_open=True)
+    t.done()
+    return None if None in (position, radius) else ObstacleConfig(position, radius)
+
+
+def _mission(t: _Table) -> MissionConfig | None:
+    targets = [_target(x) for x in t.tables("targets")]
+    if "targets" in t.data and not targets:
+        t.problem(t.key("targets"), [], "at least one [[mission.targets]]")
+    obstacles = [_obstacle(x) for x in t.tables("obstacles", required=False)]
+    values = dict(
+        d_comm_m=t.number("d_comm_m", default=4.0, low=0.0, high=1e4, low_open=True),
+        policy=t.string("policy", default="classical"),
+        duration_s=t.number("duration_s", default=20.0, low=0.0, high=3600.0, low_open=True),
+        sigma_n=t.number("sigma_n", default=0.1, low=0.0, high=10.0, low_open=True),
+        seed=t.integer("seed", default=0, low=0, high=2**63 - 1),
+        consensus_rounds=t.integer("consensus_rounds", default=1, low=1, high=100),
+        takeoff_duration_s=t.number("takeoff_duration_s", default=2.5, low=0.5, high=30.0),
+        land_duration_s=t.number("land_duration_s", default=2.5, low=0.5, high=30.0),
+        # The firmware levels a Crazyflie whose setpoints are 500 ms old; 20 Hz keeps a wide margin.
+        setpoint_rate_hz=t.number("setpoint_rate_hz", default=20.0, low=20.0, high=200.0),
+    )
+    t.done()
+    if None in targets or None in obstacles or None in values.values():
+        return None
+    return MissionConfig(tuple(targets), tuple(obstacles), **values)
+
+
+def _safety(t: _Table) -> SafetyConfig | None:
+    values = dict(
+        geofence_min_m=t.vector("geofence_min_m", 3),
+        geofence_max_m=t.vector("geofence_max_m", 3),
+        min_separation_m=t.number("min_separation_m", default=0.3, low=0.0, high=10.0),
+        max_speed_m_s=t.number("max_speed_m_s", default=0.5, low=0.0, high=5.0, low_open=True),
+        max_accel_m_s2=t.number("max_accel_m_s2", default=1.0, low=0.0, high=20.0, low_open=True),
+        battery_warning_v=t.number("battery_warning_v", default=3.5, low=2.5, high=30.0),
+        battery_critical_v=t.number("battery_critical_v", default=3.2, low=2.5, high=30.0),
+        mocap_stale_s=t.number("mocap_stale_s", default=0.25, low=0.01, high=5.0),
+        link_timeout_s=t.number("link_timeout_s", default=0.5, low=0.05, high=10.0),
+        estimator_tolerance_m=t.number("estimator_tolerance_m", default=0.1, low=0.0, high=2.0, low_open=True),
+    )
+    t.done()
+    if None in values.values():
+        return None
+    return SafetyConfig(**values)
+
+
+def _logging(t: _Table) -> LoggingConfig | None:
+    folder = t.string("folder", default="logs")
+    record = t.raw("record", list(RECORD_GROUPS))
+    t.done()
+    if not isinstance(record, list) or any(r not in RECORD_GROUPS for r in record):
+        t.problem(t.key("record"), record, f"a list drawn from {', '.join(RECORD_GROUPS)}")
+        return None
+    return None if folder is None else LoggingConfig(folder, tuple(record))
+
+
+def _cross_checks(cfg: FlightConfig, problems: list[str]) -> None:
+    """What no single key can show: collisions between vehicles, the mission against the workspace."""
+    for attribute in ("name", "rigid_body", "uri"):
+        seen: dict[str, int] = {}
+        for k, vehicle in enumerate(cfg.vehicles):
+            value = getattr(vehicle, attribute)
+            if value in seen:
+                problems.append(f"vehicles[{k}].{attribute} = {value!r}: already used by vehicles[{seen[value]}]; "
+                                f"each vehicle needs its own {attribute}")
+            seen.setdefault(value, k)
+    ws, safety = cfg.workspace, cfg.safety
+    low = (ws.centre_m[0] - ws.half_size_m, ws.centre_m[1] - ws.half_size_m)
+    high = (ws.centre_m[0] + ws.half_size_m, ws.centre_m[1] + ws.half_size_m)
+    box = f"x in [{low[0]:g}, {high[0]:g}], y in [{low[1]:g}, {high[1]:g}] m (workspace.centre_m +- half_size_m)"
+    for kind, items in (("targets", cfg.mission.targets), ("obstacles", cfg.mission.obstacles)):
+        for k, item in enumerate(items):
+            if not ws.contains(item.position_m):
+                problems.append(f"mission.{kind}[{k}].position_m = {list(item.position_m)}: outside the workspace; "
+                                f"expected {box}")
+    if any(safety.geofence_min_m[k] >= safety.geofence_max_m[k] for k in range(3)):
+        problems.append(f"safety.geofence_min_m = {list(safety.geofence_min_m)}: must be below geofence_max_m = "
+                        f"{list(safety.geofence_max_m)} on every axis")
+    elif not (all(safety.geofence_min_m[k] <= low[k] and high[k] <= safety.geofence_max_m[k] for k in range(2))
+              and safety.geofence_min_m[2] < ws.altitude_m < safety.geofence_max_m[2]):
+        problems.append(f"safety.geofence = {list(safety.geofence_min_m)} .. {list(safety.geofence_max_m)}: must "
+                        f"contain the workspace ({box}) at workspace.altitude_m = {ws.altitude_m:g}")
+    if safety.battery_critical_v >= safety.battery_warning_v:
+        problems.append(f"safety.battery_critical_v = {safety.battery_critical_v:g}: must be below "
+                        f"battery_warning_v = {safety.battery_warning_v:g}")
+    if len(cfg.vehicles) > 1 and safety.min_separation_m * 2 > ws.half_size_m * 2:
+        problems.append(f"safety.min_separation_m = {safety.min_separation_m:g}: leaves no room in a "
+                        f"{2 * ws.half_size_m:g} m workspace")
+
+
+def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = None) -> FlightConfig:
+    """A validated FlightConfig from a TOML document already parsed to a dict; raises ConfigError."""
+    problems: list[str] = []
+    root = _Table(data, "", problems)
+    base_dir = base_dir or Path.cwd()
+    name = root.string("name", default="flight")
+    vehicles = [_vehicle(t, base_dir) for t in root.tables("vehicles")]
+    if "vehicles" in root.data and not vehicles:
+        root.problem("vehicles", [], "at least one [[vehicles]] table")
+    mocap = _mocap(root.table("mocap"))
+    workspace = _workspace(root.table("workspace"))
+    mission = _mission(root.table("mission"))
+    safety = _safety(root.table("safety"))
+    logging = _logging(root.table("logging", required=False))
+    root.done()
+    parts = (vehicles, mocap, workspace, mission, safety, logging, name)
+    if not problems and None not in vehicles and None not in parts:
+        cfg = FlightConfig(tuple(vehicles), mocap, workspace, mission, safety, logging, name)
+        _cross_checks(cfg, problems)
+        if not problems:
+            return cfg
+    raise ConfigError(source, problems)
+
+
+def load_config(path: str | Path) -> FlightConfig:
+    """Read and validate a flight configuration file; raises ConfigError naming every problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(path), [f"cannot read the file: {exc.strerror or exc}"]) from None
+    return loads_config(text, str(path), path.parent)
+
+
+def loads_config(text: str, source: str = "<config>", base_dir: Path | None = None) -> FlightConfig:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, [f"not valid TOML: {exc}"]) from None
+    return parse_config(data, source, base_dir)
+
+
+def config_to_dict(cfg: FlightConfig) -> dict:
+    """The plain-data form of a config, accepted again by parse_config (what a flight log stores)."""
+
+    def clean(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: clean(v) for k, v in value.items() if v is not None}
+        if isinstance(value, (list, tuple)):
+            return [clean(v) for v in value]
+        return value
+
+    return clean(dataclasses.asdict(cfg))
+
+
+def default_dry_run_config_path() -> Path:
+    """The embedded default mission of `cfswarm dry-run` (the paper's A3T3O2)."""
+    return Path(__file__).parent / "configs" / "dry_run_a3t3o2.toml"

@@ -1,0 +1,119 @@
+"""Validation of the flight configuration: every problem names the key, the value and what is allowed."""
+
+import copy
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from cfswarm.deploy.config import (
+    ConfigError, config_to_dict, default_dry_run_config_path, load_config, loads_config, parse_config,
+)
+
+CONFIGS = Path(__file__).parents[2] / "deploy" / "configs"
+
+
+@pytest.fixture
+def lab() -> dict:
+    return tomllib.loads((CONFIGS / "lab_a3t3o2.toml").read_text())
+
+
+def problems(data: dict) -> list[str]:
+    with pytest.raises(ConfigError) as info:
+        parse_config(data, "test.toml")
+    return info.value.problems
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.name)
+def test_shipped_configs_load(path):
+    cfg = load_config(path)
+    assert len(cfg.vehicles) == 3 and len(cfg.mission.targets) == 3 and len(cfg.mission.obstacles) == 2
+    assert cfg.policy_steps == 100
+
+
+def test_round_trip_through_plain_data_is_identical():
+    cfg = load_config(default_dry_run_config_path())
+    assert parse_config(copy.deepcopy(config_to_dict(cfg))) == cfg
+
+
+def test_unknown_key_suggests_the_right_one(lab):
+    lab["workspace"]["half_size"] = lab["workspace"].pop("half_size_m")
+    found = problems(lab)
+    assert "workspace.half_size: unknown key (did you mean 'half_size_m'?)" in found
+    assert any(p.startswith("workspace.half_size_m missing") for p in found)
+
+
+def test_unit_in_a_string_is_refused_with_the_unit(lab):
+    lab["safety"]["max_speed_m_s"] = "0.5 m/s"
+    [found] = problems(lab)
+    assert "safety.max_speed_m_s = '0.5 m/s'" in found and "m/s" in found and "plain number" in found
+
+
+def test_out_of_range_names_the_range(lab):
+    lab["workspace"]["altitude_m"] = -1.0
+    lab["mission"]["sigma_n"] = 0
+    found = problems(lab)
+    assert any(p.startswith("workspace.altitude_m = -1.0: expected a number in (0, 10] metres") for p in found)
+    assert any(p.startswith("mission.sigma_n = 0.0") for p in found)
+
+
+def test_missing_section_and_wrong_choice(lab):
+    del lab["mocap"]
+    lab["vehicles"][0]["backend"] = "ros"
+    found = problems(lab)
+    assert any(p.startswith("mocap missing") for p in found)
+    assert "vehicles[0].backend = 'ros': expected one of crazyflie, mavlink" in found
+
+
+def test_two_vehicles_on_one_rigid_body(lab):
+    lab["vehicles"][2]["rigid_body"] = "cf1"
+    [found] = problems(lab)
+    assert found.startswith("vehicles[2].rigid_body = 'cf1': already used by vehicles[0]")
+
+
+def test_target_outside_the_workspace(lab):
+    lab["mission"]["targets"][1]["position_m"] = [2.5, 0.0]
+    [found] = problems(lab)
+    assert found.startswith("mission.targets[1].position_m = [2.5, 0.0]: outside the workspace")
+    assert "x in [-2, 2]" in found
+
+
+def test_geofence_must_contain_the_workspace_and_batteries_be_ordered(lab):
+    lab["safety"]["geofence_max_m"] = [1.0, 2.3, 1.8]
+    lab["safety"]["battery_critical_v"] = 3.6
+    found = problems(lab)
+    assert len(found) == 2
+    assert any("must contain the workspace" in p for p in found)
+    assert any(p.startswith("safety.battery_critical_v = 3.6: must be below battery_warning_v") for p in found)
+
+
+def test_mavlink_vehicle_needs_a_system_id_and_an_existing_key(lab, tmp_path):
+    lab["vehicles"][0].update(backend="mavlink", uri="udpin:127.0.0.1:14550", signing_key_file="nope.key")
+    found = problems(lab)
+    assert any(p.startswith("vehicles[0].mavlink_system_id missing") for p in found)
+    assert any(p.startswith("vehicles[0].signing_key_file = 'nope.key': expected an existing file") for p in found)
+    (tmp_path / "cf1.key").write_bytes(bytes(32))
+    lab["vehicles"][0].update(mavlink_system_id=7, signing_key_file="cf1.key")
+    cfg = parse_config(lab, base_dir=tmp_path)
+    assert cfg.vehicles[0].mavlink_system_id == 7 and cfg.vehicles[0].signing_key_file.endswith("cf1.key")
+
+
+def test_optitrack_needs_an_ip_literal(lab):
+    lab["mocap"] = {"type": "optitrack", "host": "localhost"}
+    [found] = problems(lab)
+    assert found.startswith("mocap.host = 'localhost': expected an IP address")
+
+
+def test_every_problem_is_reported_at_once(lab):
+    lab["vehicles"][0]["uri"] = "http://cf1"
+    lab["mission"]["targets"][0]["motion"] = "circle"
+    lab["logging"]["record"] = ["mocap", "video"]
+    found = problems(lab)
+    assert len(found) == 3, found
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        loads_config("[workspace\n")
+    with pytest.raises(ConfigError, match="cannot read the file"):
+        load_config(tmp_path / "absent.toml")
