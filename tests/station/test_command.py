@@ -1,6 +1,7 @@
 """Policy action -> lab velocity: MPE's velocity dynamics, scaled by the workspace and the policy step."""
 
 import numpy as np
+import pytest
 
 from cfswarm.deploy.config import WorkspaceConfig
 from cfswarm.deploy.station.command import lab_to_policy_velocity, map_actions, policy_to_lab_speed_scale
@@ -33,8 +34,10 @@ def test_matches_the_training_physics_without_contacts():
 
 def test_scale_and_its_inverse():
     assert policy_to_lab_speed_scale(LAB, PhysicsParams()) == 2.0 * 0.1 / 0.2
+    slow = WorkspaceConfig(centre_m=(0.0, 0.0), half_size_m=1.5, altitude_m=1.0, policy_step_s=0.5)
+    assert policy_to_lab_speed_scale(slow, PhysicsParams()) == pytest.approx(0.3)
     lab_v = np.array([[0.03, -0.07]])
-    np.testing.assert_allclose(lab_to_policy_velocity(lab_v, LAB) * 1.0, lab_v)
+    np.testing.assert_allclose(lab_to_policy_velocity(lab_v, slow), lab_v / 0.3)
 
 
 def test_non_finite_action_hovers_that_agent_only():
