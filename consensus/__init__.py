@@ -1,2 +1,70 @@
-"""Distributed GP map building: KL basis of the SE kernel, per-agent GP nodes, consensus weights,
-the communication graph, GP-state messages and their transports, the signal field and virtual sensor."""
+"""Distributed GP map building (algorithm.md §3-4): KL basis of the SE kernel, the E-dimensional GP
+on un-normalised sums, consensus weights and the comm graph, per-agent nodes with their GP-state
+messages and transports, the signal field and the virtual sensor. numpy + scipy only; float64.
+
+Public API (arrays may carry any leading batch dims "..."; N agents, E basis functions, M targets):
+
+  basis:    SEKernel(signal_var=1.0, lengthscale_sq=0.05)
+            kl_basis(kernel=SEKernel(), dim=40, n_quadrature=128, n_1d=12) -> KLBasis   (cached)
+            KLBasis.features(points (..., 2)) -> (..., E);  .eigenvalues (E,);  .dim
+            KLBasis.prior_variance(points) / .truncation_residual(points) -> (...,)
+  grid:     MapGrid(height=64, width=64): .xs (W,), .ys (H,), .points (H*W, 2) row-major,
+            .image(values (..., H*W)) -> (..., H, W).  x_c = -1 + (c + 0.5) * 2 / W, y_r likewise.
+  gp:       GPConfig(noise_var=0.01, var_mode="paper"|"model")
+            GPSums(matrix (..., E, E), vector (..., E), samples (...,)); GPSums.zeros(shape, E)
+            accumulate(sums, features, y, mask=None); mix(W (..., N, N), matrix, vector)
+            posterior(basis, matrix, vector, team_size, noise_var) -> Posterior
+            predict_points(basis, post, points, var_mode) -> mean, std
+            GridProjector(basis, grid).maps(post, var_mode) -> mean, std (..., H, W)
+  team:     GPTeam(n_agents, batch_shape=(), basis=None, config=GPConfig())   (batched, training)
+            .fuse(positions (..., N, 2), y (..., N), measured=None (..., N) bool)
+            .fuse_features(features (..., N, E), y, measured=None)
+            .consensus(weights (..., N, N), rounds=1)
+            .maps(grid) -> mean, std (..., N, H, W);  .predict(points (P, 2)) -> (..., N, P) x2
+            .reset(envs=None (batch bool));  .join(agents (..., N));  .drop(agents (..., N))
+            .active (..., N) bool;  .team_size (..., N);  .network_sums() -> (..., E, E), (..., E)
+  graph:    comm_graph(positions (..., N, 2), d_comm=2.0, active=None, link_loss=0.0, rng=None)
+              -> adjacency (..., N, N) bool  (|x_i - x_j| < d_comm strictly, no self loops)
+            metropolis_weights(adj); max_degree_weights(adj, team_size=None);
+            consensus_weights(adj, rule="metropolis"|"max_degree") -> W (..., N, N)
+  field:    GaussianIntensity(width_sq=0.06); SignalField(positions (..., M, 2), amplitudes=1.0,
+              intensity=GaussianIntensity(), motion=None): .value(points (..., K, 2)) -> (..., K),
+              .step(dt), .positions;  motions: StaticTargets(), ConstantVelocity(velocities (..., M, 2)),
+              Waypoints(waypoints (..., M, P, 2), speed=0.05)
+  sensor:   VirtualSensor(field, agent_ids, noise_std=0.1, seed=0).measure(positions (..., N, 2)) -> (..., N)
+"""
+
+from .basis import KLBasis, SEKernel, kl_basis
+from .field import ConstantVelocity, GaussianIntensity, SignalField, StaticTargets, TargetMotion, Waypoints
+from .gp import GPConfig, GPSums, GridProjector, Posterior, accumulate, mix, posterior, predict_points
+from .graph import comm_graph, consensus_weights, max_degree_weights, metropolis_weights
+from .grid import MapGrid
+from .sensor import VirtualSensor
+from .team import GPTeam
+
+__all__ = [
+    "ConstantVelocity",
+    "GPConfig",
+    "GPSums",
+    "GPTeam",
+    "GaussianIntensity",
+    "GridProjector",
+    "KLBasis",
+    "MapGrid",
+    "Posterior",
+    "SEKernel",
+    "SignalField",
+    "StaticTargets",
+    "TargetMotion",
+    "VirtualSensor",
+    "Waypoints",
+    "accumulate",
+    "comm_graph",
+    "consensus_weights",
+    "kl_basis",
+    "max_degree_weights",
+    "metropolis_weights",
+    "mix",
+    "posterior",
+    "predict_points",
+]

@@ -1,0 +1,198 @@
+"""The E-dimensional GP on un-normalised sums: fusion, consensus mixing, posterior and maps.
+
+One implementation serves the batched team (arrays with any leading batch dims, e.g. (B, N, E, E))
+and the per-agent node (leading dims ()). The state of agent i is
+
+    A^i  (E, E): mixed sums of Phi(x) Phi(x)^T,   b^i  (E,): mixed sums of Phi(x) y,
+
+so that the network average of (A, b) is always (1/N) * (the centralised sums) (algorithm.md §4.4).
+With c = sigma_n^2 / N and s = sqrt(lambda):
+
+    S = diag(s) A diag(s) + c I = L L^T              (SPD, eigenvalues >= c; float64 Cholesky)
+    X = L^-1 diag(s)                                 (triangular solve on the E basis directions)
+    coef = X^T X b = (A + c Lambda^-1)^-1 b          mean(x) = Phi(x)^T coef
+    var(x) = resid(x) [paper mode] + c |X Phi(x)|^2  (algorithm.md §4.1-4.2)
+
+No matrix is ever inverted explicitly: S is only touched through its Cholesky factor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .basis import KLBasis
+from .grid import MapGrid
+
+VAR_MODES = ("paper", "model")
+
+
+@dataclass(frozen=True)
+class GPConfig:
+    """noise_var: sigma_n^2 of the measurements; var_mode: `paper` adds the KL truncation residual
+    kappa(x,x) - Phi^T Lambda Phi to the variance (eq. 13), `model` reports the E-model's own."""
+
+    noise_var: float = 0.01
+    var_mode: str = "paper"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.noise_var) and self.noise_var > 0):
+            raise ValueError(f"GPConfig.noise_var must be a positive finite sigma_n^2, got {self.noise_var}")
+        if self.var_mode not in VAR_MODES:
+            raise ValueError(f"GPConfig.var_mode must be one of {VAR_MODES}, got {self.var_mode!r}")
+
+
+@dataclass
+class GPSums:
+    """Un-normalised GP states with leading dims `shape`: matrix (..., E, E), vector (..., E), and
+    samples (...,), the number of own measurements each state has fused (not mixed)."""
+
+    matrix: np.ndarray
+    vector: np.ndarray
+    samples: np.ndarray
+
+    @classmethod
+    def zeros(cls, shape: tuple[int, ...], dim: int) -> "GPSums":
+        return cls(
+            np.zeros(shape + (dim, dim)), np.zeros(shape + (dim,)), np.zeros(shape, dtype=np.int64)
+        )
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.samples.shape
+
+    def clear(self, mask: np.ndarray | None = None) -> None:
+        """Zero the states where mask (broadcastable to `shape`) is true, or all of them."""
+        if mask is None:
+            self.matrix[...] = 0.0
+            self.vector[...] = 0.0
+            self.samples[...] = 0
+            return
+        mask = np.broadcast_to(mask, self.shape)
+        self.matrix[mask] = 0.0
+        self.vector[mask] = 0.0
+        self.samples[mask] = 0
+
+
+def accumulate(sums: GPSums, features: np.ndarray, y: np.ndarray, mask: np.ndarray | None = None) -> None:
+    """Fuse one measurement per state (eq. 14 on sums): A += Phi Phi^T, b += Phi y where mask is true.
+
+    features (..., E), y (...,), mask (...,) bool, all with the leading dims of `sums`.
+    """
+    features = np.asarray(features, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    if mask is not None:
+        weight = np.asarray(mask, dtype=np.float64)
+        features = features * weight[..., None]
+        sums.samples += np.asarray(mask, dtype=np.int64)
+    else:
+        sums.samples += 1
+    sums.matrix += features[..., :, None] * features[..., None, :]
+    sums.vector += features * y[..., None]
+
+
+def mix(weights: np.ndarray, matrix: np.ndarray, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One consensus round: out_i = sum_j W_ij state_j.
+
+    weights (..., N_out, N_in), matrix (..., N_in, E, E), vector (..., N_in, E) -> the mixed states
+    (..., N_out, E, E) and (..., N_out, E). A node merging K neighbours passes a (1, K + 1) row.
+    """
+    *lead, n_in, dim, _ = matrix.shape
+    flat = matrix.reshape(*lead, n_in, dim * dim)
+    mixed = weights @ flat
+    return mixed.reshape(mixed.shape[:-1] + (dim, dim)), weights @ vector
+
+
+def _solve_lower_diagonal(lower: np.ndarray, diagonal: np.ndarray) -> np.ndarray:
+    """X = L^-1 diag(d) for lower-triangular L (..., E, E) by forward substitution, vectorised over the
+    leading dims (numpy has no batched triangular solve; the loop runs over the E rows, not agents)."""
+    dim = lower.shape[-1]
+    out = np.zeros(lower.shape)
+    for k in range(dim):
+        rhs = np.zeros(lower.shape[:-2] + (dim,))
+        rhs[..., k] = diagonal[k]
+        if k:
+            rhs -= (lower[..., k : k + 1, :k] @ out[..., :k, :])[..., 0, :]
+        out[..., k, :] = rhs / lower[..., k, k, None]
+    return out
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """The E-model posterior of each state: coef (..., E), whitening X (..., E, E) with model
+    covariance P = c X^T X, and c = sigma_n^2 / N (...,)."""
+
+    coef: np.ndarray
+    whitening: np.ndarray
+    c: np.ndarray
+
+
+def posterior(basis: KLBasis, sums_matrix: np.ndarray, sums_vector: np.ndarray, team_size, noise_var: float) -> Posterior:
+    """Posterior from un-normalised states; team_size (scalar or leading dims) is the N in c = sigma_n^2 / N."""
+    root = np.sqrt(basis.eigenvalues)
+    c = noise_var / np.broadcast_to(np.asarray(team_size, dtype=np.float64), sums_matrix.shape[:-2])
+    scaled = root[:, None] * sums_matrix * root[None, :] + c[..., None, None] * np.eye(basis.dim)
+    lower = np.linalg.cholesky(scaled)
+    whitening = _solve_lower_diagonal(lower, root)
+    projected = (whitening @ sums_vector[..., None])[..., 0]
+    coef = (np.swapaxes(whitening, -1, -2) @ projected[..., None])[..., 0]
+    return Posterior(coef, whitening, c)
+
+
+def predict_points(basis: KLBasis, post: Posterior, points: np.ndarray, var_mode: str = "paper") -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std at arbitrary points (..., P, 2) (leading dims broadcast with the posterior's)."""
+    features = basis.features(points)
+    mean = (features @ post.coef[..., None])[..., 0]
+    z = post.whitening @ np.swapaxes(features, -1, -2)
+    var = post.c[..., None] * np.sum(z * z, axis=-2)
+    if var_mode == "paper":
+        var = var + basis.truncation_residual(points)
+    return mean, np.sqrt(np.maximum(var, 0.0))
+
+
+class GridProjector:
+    """Evaluates posteriors on a MapGrid through the separable structure of the basis.
+
+    Basis function e is u_{a_e}(x_c) v_{b_e}(y_r) on the grid, so
+        mean = V C U^T                       with C[b_e, a_e] = coef_e,
+        |X Phi|^2 = V2 T U2^T                with T[(b_e, b_f), (a_e, a_f)] = (X^T X)_ef,
+    where V2[r, (b, b')] = v_b(y_r) v_b'(y_r) and U2 likewise. That costs O(H K^4) per state (K = 1-D
+    functions used, 7 for E = 40) instead of O(H W E^2) for solving against every pixel.
+    """
+
+    def __init__(self, basis: KLBasis, grid: MapGrid) -> None:
+        self.basis = basis
+        self.grid = grid
+        k = basis.used_1d
+        self._k = k
+        self._u = basis.features_1d(grid.xs)[:, :k]  # (W, K)
+        self._v = basis.features_1d(grid.ys)[:, :k]  # (H, K)
+        self._u2 = (self._u[:, :, None] * self._u[:, None, :]).reshape(grid.width, k * k)
+        self._v2 = (self._v[:, :, None] * self._v[:, None, :]).reshape(grid.height, k * k)
+        self._cell = basis.index_y * k + basis.index_x  # where coef_e goes in C (K, K)
+        self._rows = basis.index_y[:, None] * k + basis.index_y[None, :]
+        self._cols = basis.index_x[:, None] * k + basis.index_x[None, :]
+        self.residual = grid.image(basis.truncation_residual(grid.points))
+
+    def mean(self, post: Posterior) -> np.ndarray:
+        """(..., E) coefficients -> (..., H, W) mean maps."""
+        lead = post.coef.shape[:-1]
+        cells = np.zeros(lead + (self._k * self._k,))
+        cells[..., self._cell] = post.coef
+        return self._v @ cells.reshape(lead + (self._k, self._k)) @ self._u.T
+
+    def model_variance(self, post: Posterior) -> np.ndarray:
+        """c |X Phi(x)|^2 on the grid -> (..., H, W)."""
+        gram = np.swapaxes(post.whitening, -1, -2) @ post.whitening
+        lead = gram.shape[:-2]
+        table = np.zeros(lead + (self._k * self._k, self._k * self._k))
+        table[..., self._rows, self._cols] = gram
+        return post.c[..., None, None] * (self._v2 @ table @ self._u2.T)
+
+    def maps(self, post: Posterior, var_mode: str = "paper") -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std maps (..., H, W) of every state."""
+        var = self.model_variance(post)
+        if var_mode == "paper":
+            var = var + self.residual
+        return self.mean(post), np.sqrt(np.maximum(var, 0.0))
