@@ -1,0 +1,52 @@
+"""Each agent's belief map in the simulator: the same GP team code (cfswarm.consensus) that flies.
+
+`TeamBelief` holds the GP states of N agents in B environments; one `update` is one control step of
+algorithm.md §4.3 (fuse the new measurement, then consensus rounds over the current graph).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cfswarm.consensus.gp import GPConfig
+from cfswarm.consensus.graph import consensus_weights
+from cfswarm.consensus.grid import MapGrid
+from cfswarm.consensus.team import GPTeam
+from cfswarm.policy.observation import ObservationSpec
+
+if TYPE_CHECKING:
+    from cfswarm.policy.env import GPParams
+
+SIGNAL_AMPLITUDE = 1.0  # A^m (paper)
+SIGNAL_WIDTH_SQ = 0.06  # h(d) = exp(-0.5 d^2 / 0.06) (paper)
+
+
+def signal_field(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """phi(x) = sum_m A h(|p_m - x|): points (..., 2), targets (..., M, 2) broadcast with points[..., None, :]."""
+    diff = points[..., None, :] - targets
+    return SIGNAL_AMPLITUDE * np.exp(-0.5 * np.sum(diff * diff, axis=-1) / SIGNAL_WIDTH_SQ).sum(axis=-1)
+
+
+class TeamBelief:
+    """GP maps of every agent of B environments, (B, N, H, W)."""
+
+    def __init__(self, gp: "GPParams", spec: ObservationSpec, batch_size: int, n_agents: int):
+        if spec.half_size != 1.0:
+            raise ValueError("the GP basis is built on the paper's workspace [-1, 1]^2 (half_size 1)")
+        self.params = gp
+        self.team = GPTeam(n_agents, (batch_size,), config=GPConfig(noise_var=gp.sigma_n**2, var_mode=gp.var_mode))
+        self.grid = MapGrid(spec.image_size, spec.image_size)
+
+    def reset(self) -> None:
+        self.team.reset()
+
+    def update(self, positions: np.ndarray, measurements: np.ndarray, neighbours: np.ndarray) -> None:
+        """Fuse y (B, N) measured at positions (B, N, 2), then consensus over the graph (B, N, N)."""
+        self.team.fuse(positions, measurements)
+        weights = consensus_weights(neighbours, self.params.consensus_weights)
+        self.team.consensus(weights, self.params.consensus_rounds)
+
+    def maps(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.team.maps(self.grid)

@@ -1,0 +1,112 @@
+"""The exported-policy format: `<stem>.pt` (TorchScript), `<stem>.onnx` and the sidecar `<stem>.json`.
+
+The sidecar says what the actor expects (observation spec: image size, channel meanings, workspace
+and frame, encoding version), what its output means (action scale: MPE force u = scale * a), the
+network and the training configuration with its hash, and the sha256 of both model files so that a
+swapped or truncated file is refused at load time (policy/runtime.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from cfswarm.policy.networks import Actor
+from cfswarm.policy.observation import ObservationSpec
+
+FORMAT_NAME = "cfswarm-policy"
+FORMAT_VERSION = 1
+INPUT_NAMES = ("image", "velocity")
+OUTPUT_NAME = "action"
+ONNX_OPSET = 17
+
+
+def canonical_hash(data: dict) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class PolicyMetadata:
+    """What an exported actor needs to be run correctly; written as the JSON sidecar."""
+
+    observation: ObservationSpec
+    action_scale: float = 0.5  # MPE accel: the applied force is u = action_scale * a
+    max_speed: float = 0.1
+    network: dict = field(default_factory=dict)  # NetworkConfig.to_dict() of the actor
+    training: dict = field(default_factory=dict)  # the trainer's configuration (env, MADDPG, seeds, steps)
+    format_version: int = FORMAT_VERSION
+
+    @property
+    def training_hash(self) -> str:
+        return canonical_hash(self.training)
+
+    def to_dict(self, files: dict[str, dict[str, str]]) -> dict:
+        h = self.observation.half_size
+        return {
+            "format": FORMAT_NAME,
+            "format_version": self.format_version,
+            "observation": self.observation.to_dict(),
+            "inputs": {"image": ["agents", 3, self.observation.image_size, self.observation.image_size],
+                       "velocity": ["agents", self.observation.velocity_dim]},
+            "workspace": {"frame": "policy", "low": [-h, -h], "high": [h, h]},
+            "action": {"dim": 2, "range": [-1.0, 1.0], "scale": self.action_scale,
+                       "meaning": "MPE force u = scale * a", "max_speed": self.max_speed},
+            "network": self.network,
+            "training": self.training,
+            "training_hash": self.training_hash,
+            "files": files,
+        }
+
+
+@dataclass(frozen=True)
+class ExportedFiles:
+    torchscript: Path
+    onnx: Path
+    metadata: Path
+
+
+def export_actor(actor: Actor, path: str | Path, metadata: PolicyMetadata) -> ExportedFiles:
+    """Write `<path>.pt`, `<path>.onnx` and `<path>.json` (path is the stem; a suffix is dropped)."""
+    stem = Path(path)
+    stem = stem.with_suffix("") if stem.suffix in (".pt", ".onnx", ".json") else stem
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    spec = metadata.observation
+    if actor.config.image_size != spec.image_size or actor.config.in_channels != len(spec.channels):
+        raise ValueError(
+            f"actor was built for {actor.config.in_channels} channels at {actor.config.image_size}px but the "
+            f"metadata describes {len(spec.channels)} channels at {spec.image_size}px"
+        )
+    example = (torch.zeros(2, len(spec.channels), spec.image_size, spec.image_size), torch.zeros(2, spec.velocity_dim))
+    was_training = actor.training
+    actor.eval()
+    try:
+        with torch.no_grad():
+            traced = torch.jit.trace(actor, example)
+        torchscript = stem.with_suffix(".pt")
+        traced.save(str(torchscript))
+        onnx_path = stem.with_suffix(".onnx")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # the dynamo exporter needs onnxscript
+            torch.onnx.export(
+                actor, example, str(onnx_path), input_names=list(INPUT_NAMES), output_names=[OUTPUT_NAME],
+                dynamic_axes={name: {0: "agents"} for name in (*INPUT_NAMES, OUTPUT_NAME)},
+                opset_version=ONNX_OPSET, dynamo=False,
+            )
+    finally:
+        actor.train(was_training)
+    files = {
+        "torchscript": {"name": torchscript.name, "sha256": file_sha256(torchscript)},
+        "onnx": {"name": onnx_path.name, "sha256": file_sha256(onnx_path)},
+    }
+    sidecar = stem.with_suffix(".json")
+    sidecar.write_text(json.dumps(metadata.to_dict(files), indent=2, sort_keys=True) + "\n")
+    return ExportedFiles(torchscript, onnx_path, sidecar)

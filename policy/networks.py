@@ -1,0 +1,119 @@
+"""The paper's networks (algorithm.md §6): a conv encoder with a spatial soft-argmax, the shared
+decentralised actor and the shared centralised critic, and the naive flatten-CNN of the ablation."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+CONV_LAYERS = ((32, 4, 2), (64, 3, 2), (64, 2, 1))  # (filters, kernel, stride), no padding
+HIDDEN = 128
+FEATURES = 128  # 64 channels x (x, y) keypoints
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    image_size: int = 32
+    in_channels: int = 3
+    encoder: str = "softargmax"  # or "flatten": the naive CNN of the paper's Fig. 6
+    conv3_relu: bool = False  # softmax is shift invariant; a ReLU would zero negative responses (§10 #21)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def conv_output_size(image_size: int) -> int:
+    size = image_size
+    for _, kernel, stride in CONV_LAYERS:
+        size = (size - kernel) // stride + 1
+    return size
+
+
+class SpatialSoftArgmax(nn.Module):
+    """Per channel: softmax over the h*w positions (temperature exp(log_t), learnable), then the
+    expected (x, y) on a linspace(-1, 1) grid. (B, C, h, w) -> (B, 2C), ordered x0, y0, x1, y1, ..."""
+
+    def __init__(self, height: int, width: int):
+        super().__init__()
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, height), torch.linspace(-1, 1, width), indexing="ij")
+        self.register_buffer("grid", torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1))  # (h*w, 2)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        b, c, h, w = features.shape
+        weights = torch.softmax(features.reshape(b, c, h * w) / self.log_temperature.exp(), dim=-1)
+        return (weights @ self.grid).reshape(b, 2 * c)
+
+
+class Encoder(nn.Module):
+    """Image (B, C, H, W) -> 128 features."""
+
+    def __init__(self, config: NetworkConfig):
+        super().__init__()
+        layers: list[nn.Module] = []
+        channels = config.in_channels
+        for index, (filters, kernel, stride) in enumerate(CONV_LAYERS):
+            layers.append(nn.Conv2d(channels, filters, kernel, stride))
+            if index < len(CONV_LAYERS) - 1 or config.conv3_relu or config.encoder == "flatten":
+                layers.append(nn.ReLU())
+            channels = filters
+        self.conv = nn.Sequential(*layers)
+        size = conv_output_size(config.image_size)
+        if size < 1:
+            raise ValueError(f"image_size {config.image_size} is too small for the three conv layers")
+        if config.encoder == "softargmax":
+            self.head: nn.Module = SpatialSoftArgmax(size, size)
+        elif config.encoder == "flatten":
+            self.head = nn.Sequential(nn.Flatten(), nn.Linear(channels * size * size, FEATURES), nn.ReLU())
+        else:
+            raise ValueError(f"encoder {config.encoder!r} is neither 'softargmax' nor 'flatten'")
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv(image))
+
+
+def _mlp(inputs: int, outputs: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inputs, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, outputs))
+
+
+class Actor(nn.Module):
+    """Shared decentralised actor: (image (B, 3, H, W), own velocity (B, 2)) -> action (B, 2) in [-1, 1]."""
+
+    def __init__(self, config: NetworkConfig = NetworkConfig()):
+        super().__init__()
+        self.config = config
+        self.encoder = Encoder(config)
+        self.mlp = _mlp(FEATURES + 2, 2)
+        last = self.mlp[-1]
+        nn.init.uniform_(last.weight, -3e-3, 3e-3)  # as maddpg-pytorch: start near a = 0
+        nn.init.uniform_(last.bias, -3e-3, 3e-3)
+
+    def preactivation(self, image: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
+        """The output before tanh (the trainer regularises its square, §7)."""
+        return self.mlp(torch.cat([self.encoder(image), velocity], dim=-1))
+
+    def forward(self, image: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.preactivation(image, velocity))
+
+
+class Critic(nn.Module):
+    """Shared centralised critic: the N images stacked on channels (B, 3N, H, W), all velocities
+    (B, 2N) and all actions (B, 2N) -> Q (B, 1). `encode` once and `head` per replaced action (§7)."""
+
+    def __init__(self, n_agents: int, config: NetworkConfig = NetworkConfig()):
+        super().__init__()
+        self.n_agents = n_agents
+        self.config = NetworkConfig(config.image_size, config.in_channels * n_agents, config.encoder, config.conv3_relu)
+        self.encoder = Encoder(self.config)
+        self.mlp = _mlp(FEATURES + 4 * n_agents, 1)
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        return self.encoder(images)
+
+    def head(self, features: torch.Tensor, velocities: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.mlp(torch.cat([features, velocities, actions], dim=-1))
+
+    def forward(self, images: torch.Tensor, velocities: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(images), velocities, actions)

@@ -1,0 +1,147 @@
+"""What a policy sees, and the one builder that makes it, in training, evaluation and flight.
+
+An `Observation` carries everything that either kind of policy needs, for N agents with optional
+leading batch dimensions (..., N, ...):
+- the learned actor reads `images` (3 channels, algorithm.md §5) and `velocities`;
+- the classical controller reads the raw GP maps, the positions, the neighbour mask and obstacles.
+All positions and maps are in the policy frame: the workspace [-half_size, half_size]^2, world axes.
+Image pixel [r, c] is centred at x = -h + (c + 0.5) 2h/W, y = -h + (r + 0.5) 2h/H (row <-> y).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+ENCODING_VERSION = 1  # bump when the meaning of any channel changes; exported policies record it
+GP_CHANNELS = ("gp_mean", "gp_std", "agent_centric")
+GROUND_TRUTH_CHANNELS = ("signal_field", "zero", "agent_centric")  # the paper's Fig. 6 ablation
+MEAN_CLIP = (-0.5, 1.5)  # peaks are ~1, up to ~2 where targets overlap
+STD_CLIP = (0.0, 1.0)
+SELF_VALUE, NEIGHBOUR_VALUE, OBSTACLE_VALUE = 1.0, 0.5, -1.0
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """The observation contract between an environment (or the ground station) and a policy."""
+
+    image_size: int = 32
+    channels: tuple[str, ...] = GP_CHANNELS
+    half_size: float = 1.0
+    agent_radius: float = 0.05
+    obstacle_radius: float = 0.1
+    velocity_dim: int = 2
+    frame: str = "world"
+    encoding_version: int = ENCODING_VERSION
+
+    def __post_init__(self) -> None:
+        if self.image_size < 8:
+            raise ValueError(f"image_size {self.image_size} is too small: use 32 or 64")
+        if self.channels not in (GP_CHANNELS, GROUND_TRUTH_CHANNELS):
+            raise ValueError(f"channels {self.channels} are neither {GP_CHANNELS} nor {GROUND_TRUTH_CHANNELS}")
+
+    @property
+    def pixel(self) -> float:
+        return 2 * self.half_size / self.image_size
+
+    def pixel_centres(self) -> np.ndarray:
+        """1-D pixel-centre coordinates (shared by x over columns and y over rows)."""
+        return -self.half_size + (np.arange(self.image_size) + 0.5) * self.pixel
+
+    def to_dict(self) -> dict:
+        return {
+            "image_size": self.image_size,
+            "channels": list(self.channels),
+            "half_size": self.half_size,
+            "agent_radius": self.agent_radius,
+            "obstacle_radius": self.obstacle_radius,
+            "velocity_dim": self.velocity_dim,
+            "frame": self.frame,
+            "encoding_version": self.encoding_version,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ObservationSpec":
+        return cls(**{**data, "channels": tuple(data["channels"])})
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Observations of N agents, leading batch dims optional: every field has shape (..., N, ...)."""
+
+    images: np.ndarray  # (..., N, 3, H, W) float32
+    velocities: np.ndarray  # (..., N, 2)
+    gp_mean: np.ndarray  # (..., N, H, W), unclipped
+    gp_std: np.ndarray  # (..., N, H, W), unclipped
+    positions: np.ndarray  # (..., N, 2) every agent's own position
+    neighbours: np.ndarray  # (..., N, N) bool: [i, j] = agent i hears agent j (j != i)
+    obstacles: np.ndarray  # (..., O, 2)
+    spec: ObservationSpec
+
+    @property
+    def n_agents(self) -> int:
+        return self.positions.shape[-2]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return self.positions.shape[:-2]
+
+
+def soft_discs(centres: np.ndarray, radius: float, spec: ObservationSpec) -> np.ndarray:
+    """Anti-aliased discs: (..., K, 2) -> (..., K, H, W), value clip((r - d)/pixel + 0.5, 0, 1).
+
+    A disc is drawn at least one pixel in radius so that a 0.05 agent still shows at 32x32.
+    """
+    r = max(radius, spec.pixel)
+    axis = spec.pixel_centres()
+    dx = axis[None, :] - centres[..., 0, None, None]  # (..., K, 1, W)
+    dy = axis[:, None] - centres[..., 1, None, None]  # (..., K, H, 1)
+    dist = np.sqrt(dx * dx + dy * dy)
+    return np.clip((r - dist) / spec.pixel + 0.5, 0.0, 1.0)
+
+
+def agent_centric_channel(
+    positions: np.ndarray, neighbours: np.ndarray, obstacles: np.ndarray, spec: ObservationSpec
+) -> np.ndarray:
+    """Channel 2 for every agent: self +1, heard neighbours +0.5, obstacles -1, summed and clipped."""
+    agent_discs = soft_discs(positions, spec.agent_radius, spec)  # (..., N, H, W)
+    weights = SELF_VALUE * np.eye(positions.shape[-2]) + NEIGHBOUR_VALUE * neighbours
+    channel = np.einsum("...ij,...jhw->...ihw", weights, agent_discs)
+    if obstacles.shape[-2]:
+        obstacle_sum = OBSTACLE_VALUE * soft_discs(obstacles, spec.obstacle_radius, spec).sum(axis=-3)
+        channel = channel + obstacle_sum[..., None, :, :]
+    return np.clip(channel, -1.0, 1.0)
+
+
+def build_observation(
+    gp_mean: np.ndarray,
+    gp_std: np.ndarray,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    neighbours: np.ndarray,
+    obstacles: np.ndarray,
+    spec: ObservationSpec,
+) -> Observation:
+    """Assemble the observation from maps and states (the ground station calls this with live data).
+
+    gp_mean, gp_std (..., N, H, W); positions, velocities (..., N, 2); neighbours (..., N, N) bool;
+    obstacles (..., O, 2). In the ground-truth mode pass the true signal field as gp_mean and zeros as
+    gp_std.
+    """
+    size = spec.image_size
+    if gp_mean.shape[-2:] != (size, size) or gp_std.shape != gp_mean.shape:
+        raise ValueError(
+            f"GP maps of shape {gp_mean.shape} / {gp_std.shape} do not match the {size}x{size} observation grid"
+        )
+    if positions.shape != velocities.shape or positions.shape[-1] != 2:
+        raise ValueError(f"positions {positions.shape} and velocities {velocities.shape} must both be (..., N, 2)")
+    n = positions.shape[-2]
+    if neighbours.shape[-2:] != (n, n) or gp_mean.shape[-3] != n:
+        raise ValueError(f"neighbour mask {neighbours.shape} or maps {gp_mean.shape} do not fit {n} agents")
+    neighbours = neighbours.astype(bool) & ~np.eye(n, dtype=bool)
+    images = np.empty(gp_mean.shape[:-2] + (3, size, size), dtype=np.float32)
+    images[..., 0, :, :] = np.clip(gp_mean, *MEAN_CLIP)
+    images[..., 1, :, :] = np.clip(gp_std, *STD_CLIP)
+    images[..., 2, :, :] = agent_centric_channel(positions, neighbours, obstacles, spec)
+    return Observation(images, velocities, gp_mean, gp_std, positions, neighbours, obstacles, spec)

@@ -1,0 +1,179 @@
+"""Load an exported policy, check it fits the running configuration, and act batched over agents.
+
+Every way a file can be wrong is refused with a `PolicyFileError` (not a policy, unreadable,
+wrong format version, model file missing or altered) or a `PolicyMismatchError` (a good policy
+built for another observation: channels, image size, workspace, encoding, action scale), and the
+message says what was expected and how to fix it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+from cfswarm.policy.export import FORMAT_NAME, FORMAT_VERSION, INPUT_NAMES, OUTPUT_NAME, file_sha256
+from cfswarm.policy.observation import Observation, ObservationSpec
+
+BACKENDS = ("torchscript", "onnx")
+_REQUIRED_KEYS = ("format", "format_version", "observation", "action", "files", "training_hash")
+
+
+class PolicyFileError(ValueError):
+    """The file is not a usable cfswarm policy."""
+
+
+class PolicyMismatchError(ValueError):
+    """The policy is valid but was exported for a different observation or action contract."""
+
+
+def sidecar_path(path: str | Path) -> Path:
+    """The JSON sidecar for a policy stem or any of its three files."""
+    path = Path(path)
+    return path.with_suffix(".json") if path.suffix in (".pt", ".onnx", ".json") else Path(f"{path}.json")
+
+
+def read_metadata(path: str | Path) -> dict:
+    sidecar = sidecar_path(path)
+    if not sidecar.is_file():
+        raise PolicyFileError(
+            f"{path}: no policy metadata {sidecar.name} beside it; an exported policy is three files "
+            f"(<stem>.pt, <stem>.onnx, <stem>.json) written by cfswarm.policy.export.export_actor"
+        )
+    try:
+        data = json.loads(sidecar.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise PolicyFileError(f"{sidecar}: not a cfswarm policy sidecar (not JSON: {error})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        raise PolicyFileError(f"{sidecar}: not a cfswarm policy (its 'format' is not {FORMAT_NAME!r})")
+    if data.get("format_version") != FORMAT_VERSION:
+        raise PolicyFileError(
+            f"{sidecar}: policy format version {data.get('format_version')!r}, this cfswarm reads version "
+            f"{FORMAT_VERSION}; re-export the actor with this cfswarm's export_actor"
+        )
+    missing = [key for key in _REQUIRED_KEYS if key not in data]
+    if missing:
+        raise PolicyFileError(f"{sidecar}: policy metadata lacks {', '.join(missing)}; re-export the actor")
+    return data
+
+
+def spec_mismatches(policy: ObservationSpec, running: ObservationSpec) -> list[str]:
+    """One readable line per field on which the policy and the running configuration disagree."""
+    return [
+        f"{f.name}: the policy expects {getattr(policy, f.name)!r}, the running configuration has "
+        f"{getattr(running, f.name)!r}"
+        for f in fields(ObservationSpec)
+        if getattr(policy, f.name) != getattr(running, f.name)
+    ]
+
+
+class ExportedPolicy:
+    """An exported actor behind the Policy interface, on TorchScript (default) or onnxruntime."""
+
+    def __init__(self, path: Path, metadata: dict, backend: str):
+        self.path = path
+        self.metadata = metadata
+        self.backend = backend
+        self.name = f"{path.stem} ({backend})"
+        try:
+            self.spec = ObservationSpec.from_dict(metadata["observation"])
+        except (TypeError, KeyError, ValueError) as error:
+            raise PolicyFileError(f"{path}: observation spec in the metadata is unreadable ({error})") from None
+        self.action_scale = float(metadata["action"]["scale"])
+        self._run = self._load_model(Path(f"{path}.{'onnx' if backend == 'onnx' else 'pt'}"))
+
+    def _load_model(self, model_path: Path):
+        entry = self.metadata["files"].get(self.backend)
+        if not model_path.is_file() or entry is None:
+            raise PolicyFileError(f"{model_path}: the {self.backend} file of this policy is missing; re-export it")
+        if file_sha256(model_path) != entry.get("sha256"):
+            raise PolicyFileError(
+                f"{model_path}: its sha256 differs from the one recorded in {self.path.name}.json "
+                f"(altered, truncated or from another export); use the three files of one export together"
+            )
+        if self.backend == "onnx":
+            return self._load_onnx(model_path)
+        return self._load_torchscript(model_path)
+
+    @staticmethod
+    def _load_torchscript(model_path: Path):
+        import torch
+
+        try:
+            module = torch.jit.load(str(model_path), map_location="cpu").eval()
+        except Exception as error:  # torch raises RuntimeError or ValueError depending on the damage
+            raise PolicyFileError(f"{model_path}: not a TorchScript module ({error.__class__.__name__})") from None
+
+        def run(image: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return module(torch.from_numpy(image), torch.from_numpy(velocity)).numpy()
+
+        return run
+
+    @staticmethod
+    def _load_onnx(model_path: Path):
+        try:
+            import onnxruntime
+        except ImportError:
+            raise PolicyFileError("the onnx backend needs onnxruntime: pip install 'cfswarm[onnx]'") from None
+        try:
+            session = onnxruntime.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
+        except Exception as error:  # onnxruntime raises its own exception types
+            raise PolicyFileError(f"{model_path}: not an ONNX model ({error.__class__.__name__})") from None
+        names = tuple(i.name for i in session.get_inputs())
+        if names != INPUT_NAMES:
+            raise PolicyFileError(f"{model_path}: ONNX inputs are {names}, a policy has {INPUT_NAMES}")
+
+        def run(image: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+            return session.run([OUTPUT_NAME], {"image": image, "velocity": velocity})[0]
+
+        return run
+
+    def check_compatible(self, running: ObservationSpec, action_scale: float | None = None) -> None:
+        problems = spec_mismatches(self.spec, running)
+        if action_scale is not None and not np.isclose(action_scale, self.action_scale):
+            problems.append(f"action scale: the policy was trained with {self.action_scale}, running with {action_scale}")
+        if problems:
+            raise PolicyMismatchError(
+                f"{self.path.name} does not fit the running configuration:\n  - " + "\n  - ".join(problems)
+                + "\nuse a policy exported for this configuration, or change the configuration to match it"
+            )
+
+    def reset(self, seed: int | None = None) -> None:
+        """The actor is deterministic and stateless."""
+
+    def act(self, observation: Observation) -> np.ndarray:
+        """(..., N, 3, H, W) images and (..., N, 2) velocities -> (..., N, 2) actions in [-1, 1]."""
+        self.check_compatible(observation.spec)
+        images = np.asarray(observation.images, dtype=np.float32)
+        size = self.spec.image_size
+        if images.shape[-3:] != (len(self.spec.channels), size, size):
+            raise PolicyMismatchError(
+                f"observation images are {images.shape[-3:]}, the policy needs {(len(self.spec.channels), size, size)}"
+            )
+        lead = images.shape[:-3]
+        flat_images = np.ascontiguousarray(images.reshape((-1,) + images.shape[-3:]))
+        velocities = np.ascontiguousarray(np.asarray(observation.velocities, dtype=np.float32).reshape(-1, 2))
+        actions = self._run(flat_images, velocities)
+        return np.clip(actions.astype(np.float64), -1.0, 1.0).reshape(lead + (2,))
+
+
+def load_policy(
+    path: str | Path,
+    expected: ObservationSpec | None = None,
+    action_scale: float | None = None,
+    backend: str = "torchscript",
+) -> ExportedPolicy:
+    """Load an exported policy (its stem or any of its three files) and, when the running
+    configuration is given, refuse it unless it fits (PolicyFileError, PolicyMismatchError)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r} is not one of {BACKENDS}")
+    path = Path(path)
+    metadata = read_metadata(path)
+    stem = sidecar_path(path).with_suffix("")
+    policy = ExportedPolicy(stem, metadata, backend)
+    if expected is not None or action_scale is not None:
+        policy.check_compatible(expected or policy.spec, action_scale)
+    return policy
