@@ -84,6 +84,24 @@ class EmulatorConfig:
         for port in (self.command_port, self.data_port):
             if not 0 < port < 65536:
                 raise ValueError(f"port {port} is not a UDP port; give 1..65535")
+        if self.command_port == self.data_port:
+            raise ValueError(f"command and data port are both {self.data_port}; give two ports")
+
+    @classmethod
+    def on_free_ports(cls, **options) -> "EmulatorConfig":
+        """A configuration on two fresh loopback ports, so that emulators can run side by side."""
+        command_port = free_udp_port()
+        data_port = free_udp_port()
+        while data_port == command_port:
+            data_port = free_udp_port()
+        return cls(command_port=command_port, data_port=data_port, **options)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to right now (the kernel picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
 
 
 @dataclass

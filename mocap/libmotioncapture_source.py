@@ -17,6 +17,7 @@ import enum
 import ipaddress
 import multiprocessing as mp
 import os
+import resource
 import signal
 import time
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ CLIENT_OPTIONS: dict[str, frozenset[str]] = {
     "vrpn": frozenset(),
     "mock": frozenset({"rigid_bodies", "pointcloud", "frequency"}),
 }
+CLIENT_MEMORY_LIMIT_BYTES = 2 << 30
 # Backends libmotioncapture has but the PyPI wheel was built without.
 NOT_IN_WHEEL = frozenset({"nokov", "fzmotion", "motionanalysis", "optitrack_closed_source"})
 
@@ -94,6 +96,8 @@ def _die_with_parent() -> None:
 def _client_main(kind: str, client_config: dict[str, str], conn: Connection) -> None:
     """The worker process: connect, then forward every frame with its receipt time."""
     _die_with_parent()
+    # A garbled count in a datagram sends the C++ parser allocating without bound; fail fast instead.
+    resource.setrlimit(resource.RLIMIT_AS, (CLIENT_MEMORY_LIMIT_BYTES, CLIENT_MEMORY_LIMIT_BYTES))
     # libmotioncapture writes progress to the C++ stdout; keep it off the parent's stdout.
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
@@ -189,10 +193,15 @@ class LibMotionCaptureSource:
         self._since_ns = time.monotonic_ns()
 
     def _restart_later(self, kind: EventKind, message: str) -> None:
+        """Back off before retrying a mocap that did not answer; respawn at once a client that broke."""
         self._kill()
         self._failure = message
-        self._event(kind, f"{message}; retrying in {self.config.reconnect_after_s:g} s")
-        self._enter(ClientState.WAITING_TO_RECONNECT)
+        if kind in (EventKind.CONNECT_TIMEOUT, EventKind.CONNECT_FAILED):
+            self._event(kind, f"{message}; retrying in {self.config.reconnect_after_s:g} s")
+            self._enter(ClientState.WAITING_TO_RECONNECT)
+        else:
+            self._event(kind, f"{message}; reconnecting")
+            self._spawn()
 
     # -- reading -------------------------------------------------------------------------------
     def poll(self) -> MocapFrame | None:
