@@ -1,0 +1,269 @@
+"""The flight recorder: `Recorder.write(topic, t_ns, message)` never blocks the loop.
+
+Why foxglove-sdk's MCAP writer (ecosystem.md B.3): its Rust core encodes the typed Foxglove messages as
+protobuf and writes about 3x faster than the pure-Python `mcap` writer, and `flush()` closes the open
+chunk, which bounds what a killed process loses. JSON channels go through the same writer, so a flight
+is one file.
+
+The loop thread only appends to a bounded queue; a writer thread serializes JSON, hands messages to the
+MCAP writer and flushes the open chunk every `flush_interval_s`. When the queue is full the message is
+dropped and counted, and the writer puts a warning on `/events` once it catches up. A message must not be
+mutated after it is written: ownership passes to the recorder.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import foxglove
+import numpy as np
+from foxglove import Channel, Schema
+from foxglove import channels as typed_channels
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+from cfswarm import __version__
+from cfswarm.deploy.recording import topics
+
+log = logging.getLogger(__name__)
+
+RUN_METADATA = "cfswarm.run"
+CONFIG_METADATA = "cfswarm.config"
+SEEDS_METADATA = "cfswarm.seeds"
+RECORDER_METADATA = "cfswarm.recorder"
+CONFIG_ATTACHMENT = "config.toml"
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What the file's metadata says about the run: enough to re-run it."""
+
+    config: Mapping[str, Any]
+    seeds: Mapping[str, int]
+    mode: str = "dry-run"
+    config_text: str | None = None  # the configuration file as loaded, attached verbatim when given
+    software_version: str = __version__
+    started_wall_ns: int = field(default_factory=time.time_ns)
+    started_clock_ns: int = field(default_factory=time.monotonic_ns)
+
+    def as_message(self) -> dict:
+        """The `/run` message (and the metadata's content); config_text travels as an attachment."""
+        data = asdict(self)
+        del data["config_text"]
+        data["config"] = dict(self.config)
+        data["seeds"] = dict(self.seeds)
+        return data
+
+
+@dataclass(frozen=True)
+class RecorderStats:
+    written: int  # messages handed to the MCAP writer
+    dropped: int  # messages refused because the queue was full
+    errors: int  # messages refused for an unknown topic, a wrong type, or a failed write
+    max_queue_depth: int
+    last_error: str | None = None
+
+
+def encode_json(message: Any) -> bytes:
+    """Strict JSON, floats by repr() (bit-exact), numpy values as plain numbers, non-finite numbers as null."""
+    try:
+        return json.dumps(message, allow_nan=False, separators=(",", ":"), default=_numpy_default).encode()
+    except ValueError:  # a NaN or an infinity somewhere: rare, so only then walk the message
+        return json.dumps(_finite(message), allow_nan=False, separators=(",", ":")).encode()
+
+
+def _numpy_default(value: Any) -> Any:
+    if isinstance(value, (np.ndarray, np.generic)):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, (np.ndarray, np.generic)):
+        value = value.tolist()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+class _Stop:
+    """The queue's end marker."""
+
+
+class Recorder:
+    """Writes one flight to one MCAP file from any thread without blocking it.
+
+    `path` must not exist (a log is never overwritten). Use as a context manager or call close().
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        run: RunInfo,
+        *,
+        queue_size: int = 20_000,
+        flush_interval_s: float = 0.5,
+        chunk_size: int = 1 << 20,
+        compression: MCAPCompression | None = MCAPCompression.Zstd,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"{self.path} exists; a flight log is never overwritten: choose another name")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._queue_size = queue_size
+        self._flush_interval_s = flush_interval_s
+        self._context = foxglove.Context()
+        # zstd's worker threads would compete with the loop for the ground station's cores.
+        options = MCAPWriteOptions(compression=compression, chunk_size=chunk_size, compression_threads=0)
+        self._writer = foxglove.open_mcap(self.path, context=self._context, writer_options=options)
+        self._channels: dict[str, tuple[Any, type | None]] = {}
+        self._channel_lock = threading.Lock()  # two producers must not open the same topic twice
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._lock = threading.Lock()  # guards the counters shared by producers and the writer thread
+        self._written = self._dropped = self._errors = self._max_depth = 0
+        self._reported_drops = 0
+        self._last_error: str | None = None
+        self._closed = False
+        self._write_run_info(run)
+        self._events = self._open_channel(topics.EVENTS)[0]
+        self._thread = threading.Thread(target=self._drain, name="cfswarm-recorder", daemon=True)
+        self._thread.start()
+
+    # -- the loop's side ---------------------------------------------------------------------------------
+    def write(self, topic: str, t_ns: int, message: Any) -> bool:
+        """Queue one message; False when it was dropped (queue full, recorder closed, bad topic or type)."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._open_channel(topic)
+            if channel is None:
+                self._count_error(f"{topic}: not in the topic catalogue (deploy/recording/topics.py)")
+                return False
+        expected = channel[1]
+        fits = isinstance(message, dict) if expected is None else type(message) is expected
+        if not fits:
+            wanted = "dict" if expected is None else expected.__name__
+            self._count_error(f"{topic}: expects {wanted}, got {type(message).__name__}")
+            return False
+        depth = self._queue.qsize()
+        if self._closed or depth >= self._queue_size:
+            with self._lock:
+                self._dropped += 1
+            return False
+        self._queue.put((channel[0], t_ns, message))
+        if depth >= self._max_depth:
+            self._max_depth = depth + 1
+        return True
+
+    def stats(self) -> RecorderStats:
+        with self._lock:
+            return RecorderStats(self._written, self._dropped, self._errors, self._max_depth, self._last_error)
+
+    def close(self, timeout_s: float = 30.0) -> RecorderStats:
+        """Write what is queued, the recorder's counts as metadata, the index, and close the file."""
+        if self._closed:
+            return self.stats()
+        self._closed = True
+        self._queue.put(_Stop)
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            log.error("recorder: the writer thread did not finish within %.0f s; closing %s anyway", timeout_s, self.path)
+        stats = self.stats()
+        self._writer.write_metadata(RECORDER_METADATA, {k: "" if v is None else str(v) for k, v in asdict(stats).items()})
+        self._writer.close()
+        return stats
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals -----------------------------------------------------------------------------------------
+    def _open_channel(self, topic: str) -> tuple[Any, type | None] | None:
+        with self._channel_lock:
+            if topic not in self._channels:
+                entry = self._new_channel(topic)
+                if entry is None:
+                    return None
+                self._channels[topic] = entry
+            return self._channels[topic]
+
+    def _new_channel(self, topic: str) -> tuple[Any, type | None] | None:
+        typed = topics.typed_message_type(topic)
+        if typed is not None:
+            channel_class = getattr(typed_channels, f"{typed.__name__}Channel")
+            return channel_class(topic, context=self._context), typed
+        if topic in topics.JSON_TOPICS:
+            spec = topics.JSON_TOPICS[topic]
+            schema = Schema(name=spec.schema_name, encoding="jsonschema", data=spec.schema_json())
+            return Channel(topic, message_encoding="json", schema=schema, context=self._context), None
+        return None
+
+    def _write_run_info(self, run: RunInfo) -> None:
+        data = run.as_message()
+        self._writer.write_metadata(
+            RUN_METADATA,
+            {k: str(data[k]) for k in ("software_version", "mode", "started_wall_ns", "started_clock_ns")}
+            | {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(run.started_wall_ns / 1e9))},
+        )
+        self._writer.write_metadata(CONFIG_METADATA, {"json": encode_json(data["config"]).decode()})
+        self._writer.write_metadata(SEEDS_METADATA, {name: str(seed) for name, seed in run.seeds.items()})
+        if run.config_text is not None:
+            self._writer.attach(log_time=run.started_wall_ns, create_time=run.started_wall_ns,
+                                name=CONFIG_ATTACHMENT, media_type="application/toml", data=run.config_text.encode())
+        self._open_channel(topics.RUN)[0].log(encode_json(data), log_time=run.started_clock_ns)
+
+    def _count_error(self, reason: str) -> None:
+        with self._lock:
+            self._errors += 1
+            first = self._last_error != reason
+            self._last_error = reason
+        if first:
+            log.warning("recorder: %s", reason)
+
+    def _drain(self) -> None:
+        next_flush = time.monotonic() + self._flush_interval_s
+        last_t_ns = 0
+        while True:
+            try:
+                item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _Stop:
+                break
+            if item is not None:
+                channel, last_t_ns, message = item
+                try:
+                    channel.log(encode_json(message) if isinstance(message, dict) else message, log_time=last_t_ns)
+                    with self._lock:
+                        self._written += 1
+                except Exception as error:  # a bad message must not stop the recording of the others
+                    self._count_error(f"{channel.topic()}: {error}")
+                # Hand the GIL back: the loop thread would otherwise wait up to the 5 ms switch interval
+                # for it while this thread works through a backlog.
+                time.sleep(0)
+            if time.monotonic() >= next_flush:
+                self._report_drops(last_t_ns)
+                self._writer.flush()
+                next_flush = time.monotonic() + self._flush_interval_s
+        self._report_drops(last_t_ns)
+
+    def _report_drops(self, t_ns: int) -> None:
+        with self._lock:
+            new = self._dropped - self._reported_drops
+            self._reported_drops = self._dropped
+        if new:
+            text = f"recorder queue full: {new} messages dropped (queue size {self._queue_size})"
+            log.warning("recorder: %s", text)
+            self._events.log(topics.event_message(t_ns, topics.EventLevel.WARNING, text, "recorder"), log_time=t_ns)
