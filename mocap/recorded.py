@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import json
+import struct
 import time
 from pathlib import Path
 from typing import BinaryIO, Iterator
@@ -108,7 +109,7 @@ class RecordedSource:
                 _schema, _channel, message = next(messages)
             except StopIteration:
                 return
-            except (McapError, EOFError, ValueError) as error:
+            except (McapError, EOFError, ValueError, struct.error) as error:
                 self._event(EventKind.LOG_DAMAGED, f"flight log {self.path} is damaged after {self.frames_read} "
                             f"frames ({type(error).__name__}: {error}); the rest is not replayed")
                 return

@@ -113,13 +113,13 @@ class Tracker:
                 velocity = state.velocity
             self._adopt(state, position, t_ns, velocity)
             return True
-        state.rejected += 1
         if state.candidates and not self._plausible(*state.candidates[-1], position, t_ns):
             state.candidates.clear()
         state.candidates.append((position, t_ns))
         if len(state.candidates) >= self.limits.reacquire_frames:
             self._adopt(state, position, t_ns, velocity=None)
             return True
+        state.rejected += 1
         return False
 
     def _plausible(self, p0: np.ndarray, t0_ns: int, p1: np.ndarray, t1_ns: int) -> bool:
