@@ -12,10 +12,11 @@ Public API (arrays may carry any leading batch dims "..."; N agents, E basis fun
             .image(values (..., H*W)) -> (..., H, W).  x_c = -1 + (c + 0.5) * 2 / W, y_r likewise.
   gp:       GPConfig(noise_var=0.01, var_mode="paper"|"model")
             GPSums(matrix (..., E, E), vector (..., E), samples (...,)); GPSums.zeros(shape, E)
-            accumulate(sums, features, y, mask=None); mix(W (..., N, N), matrix, vector)
+            accumulate(sums, features (..., K, E), y (..., K), mask=None); mix(W (..., N, N), matrix, vector)
             posterior(basis, matrix, vector, team_size, noise_var) -> Posterior
             predict_points(basis, post, points, var_mode) -> mean, std
-            GridProjector(basis, grid).maps(post, var_mode) -> mean, std (..., H, W)
+            GridProjector(basis, grid).maps(post, var_mode) -> mean, std (..., H, W);
+            grid_projector(basis, grid) (cached)
   team:     GPTeam(n_agents, batch_shape=(), basis=None, config=GPConfig())   (batched, training)
             .fuse(positions (..., N, 2), y (..., N), measured=None (..., N) bool)
             .fuse_features(features (..., N, E), y, measured=None)
@@ -31,19 +32,42 @@ Public API (arrays may carry any leading batch dims "..."; N agents, E basis fun
               intensity=GaussianIntensity(), motion=None): .value(points (..., K, 2)) -> (..., K),
               .step(dt), .positions;  motions: StaticTargets(), ConstantVelocity(velocities (..., M, 2)),
               Waypoints(waypoints (..., M, P, 2), speed=0.05)
+  node:     GPNode(agent_id, roster, basis=None, config=GPConfig(), team_size=None)   (ground station)
+            .fuse(x (K, 2) | (2,), y (K,) | float);  .to_message(t_ns) -> GPStateMessage
+            .merge(messages [GPStateMessage | bytes], weights {neighbour_id: W_ij}) -> merged count
+            .publish(transport, t_ns);  .receive_and_merge(transport, weights)
+            .maps(grid) -> mean, std (H, W);  .predict(points (P, 2));  .rejected Counter;  .team_size
+  message:  GPStateMessage(sender, sample_count, sums_upper (E(E+1)/2,), vector (E,), t_ns, version=1)
+            .from_state(sender, sample_count, matrix, vector, t_ns); .matrix(); .validate(E);
+            .encode() -> bytes;  GPStateMessage.decode(bytes);  MessageError.reason in REJECT_REASONS
+  transport: Transport (ABC: publish(message), receive(senders) -> [bytes]);
+            InProcessBus(); InProcessTransport(bus, agent_id)
+  exact:    ExactGP(kernel, noise_var, points (n, 2), y (n,)).predict(points) -> mean, std
   sensor:   VirtualSensor(field, agent_ids, noise_std=0.1, seed=0).measure(positions (..., N, 2)) -> (..., N)
 """
 
 from .basis import KLBasis, SEKernel, kl_basis
+from .exact import ExactGP
 from .field import ConstantVelocity, GaussianIntensity, SignalField, StaticTargets, TargetMotion, Waypoints
-from .gp import GPConfig, GPSums, GridProjector, Posterior, accumulate, mix, posterior, predict_points
+from .gp import GPConfig, GPSums, GridProjector, Posterior, accumulate, grid_projector, mix, posterior, predict_points
 from .graph import comm_graph, consensus_weights, max_degree_weights, metropolis_weights
 from .grid import MapGrid
+from .message import REJECT_REASONS, GPStateMessage, MessageError
+from .node import GPNode
 from .sensor import VirtualSensor
 from .team import GPTeam
+from .transport import InProcessBus, InProcessTransport, Transport
 
 __all__ = [
+    "REJECT_REASONS",
     "ConstantVelocity",
+    "ExactGP",
+    "GPNode",
+    "GPStateMessage",
+    "InProcessBus",
+    "InProcessTransport",
+    "MessageError",
+    "Transport",
     "GPConfig",
     "GPSums",
     "GPTeam",
@@ -60,6 +84,7 @@ __all__ = [
     "Waypoints",
     "accumulate",
     "comm_graph",
+    "grid_projector",
     "consensus_weights",
     "kl_basis",
     "max_degree_weights",

@@ -18,6 +18,7 @@ No matrix is ever inverted explicitly: S is only touched through its Cholesky fa
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,20 +77,20 @@ class GPSums:
 
 
 def accumulate(sums: GPSums, features: np.ndarray, y: np.ndarray, mask: np.ndarray | None = None) -> None:
-    """Fuse one measurement per state (eq. 14 on sums): A += Phi Phi^T, b += Phi y where mask is true.
+    """Fuse K measurements into each state (eq. 14 on sums): A += sum_k Phi_k Phi_k^T, b += sum_k Phi_k y_k.
 
-    features (..., E), y (...,), mask (...,) bool, all with the leading dims of `sums`.
+    features (..., K, E), y (..., K), mask (..., K) bool (which of them to fuse), with the leading dims
+    of `sums`; K = 1 for one measurement per agent and step.
     """
     features = np.asarray(features, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
-    if mask is not None:
-        weight = np.asarray(mask, dtype=np.float64)
-        features = features * weight[..., None]
-        sums.samples += np.asarray(mask, dtype=np.int64)
-    else:
-        sums.samples += 1
-    sums.matrix += features[..., :, None] * features[..., None, :]
-    sums.vector += features * y[..., None]
+    if mask is None:
+        mask = np.ones(y.shape, dtype=bool)
+    mask = np.broadcast_to(np.asarray(mask, dtype=bool), y.shape)
+    weighted = features * mask[..., None]
+    sums.samples += mask.sum(axis=-1)
+    sums.matrix += np.swapaxes(weighted, -1, -2) @ features
+    sums.vector += (np.swapaxes(weighted, -1, -2) @ y[..., None])[..., 0]
 
 
 def mix(weights: np.ndarray, matrix: np.ndarray, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -196,3 +197,9 @@ class GridProjector:
         if var_mode == "paper":
             var = var + self.residual
         return self.mean(post), np.sqrt(np.maximum(var, 0.0))
+
+
+@functools.lru_cache(maxsize=16)
+def grid_projector(basis: KLBasis, grid: MapGrid) -> GridProjector:
+    """The projector of `basis` onto `grid`, built once per process (the basis is cached too)."""
+    return GridProjector(basis, grid)

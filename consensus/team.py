@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .basis import KLBasis, kl_basis
-from .gp import GPConfig, GPSums, GridProjector, Posterior, accumulate, mix, posterior, predict_points
+from .gp import GPConfig, GPSums, Posterior, accumulate, grid_projector, mix, posterior, predict_points
 from .grid import MapGrid
 
 
@@ -37,7 +37,6 @@ class GPTeam:
         self.n_agents = n_agents
         self.sums = GPSums.zeros(self.batch_shape + (n_agents,), self.basis.dim)
         self.active = np.ones(self.batch_shape + (n_agents,), dtype=bool)
-        self._projectors: dict[MapGrid, GridProjector] = {}
 
     # -- data --------------------------------------------------------------------------------
     def fuse(self, positions: np.ndarray, y: np.ndarray, measured: np.ndarray | None = None) -> None:
@@ -48,7 +47,8 @@ class GPTeam:
     def fuse_features(self, features: np.ndarray, y: np.ndarray, measured: np.ndarray | None = None) -> None:
         """Like fuse() with precomputed Phi(x) (..., N, E)."""
         mask = self.active if measured is None else (np.asarray(measured, dtype=bool) & self.active)
-        accumulate(self.sums, features, y, mask)
+        y = np.asarray(y, dtype=np.float64)
+        accumulate(self.sums, features[..., None, :], y[..., None], mask[..., None])
 
     def consensus(self, weights: np.ndarray, rounds: int = 1) -> None:
         """`rounds` rounds of state_i <- sum_j W_ij state_j with W (..., N, N) (see graph.py)."""
@@ -100,15 +100,9 @@ class GPTeam:
     def posterior(self) -> Posterior:
         return posterior(self.basis, self.sums.matrix, self.sums.vector, self.team_size, self.config.noise_var)
 
-    def projector(self, grid: MapGrid) -> GridProjector:
-        """The (cached) projector of this team's basis onto `grid`."""
-        if grid not in self._projectors:
-            self._projectors[grid] = GridProjector(self.basis, grid)
-        return self._projectors[grid]
-
     def maps(self, grid: MapGrid) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std maps of every agent, (..., N, H, W) each."""
-        return self.projector(grid).maps(self.posterior(), self.config.var_mode)
+        return grid_projector(self.basis, grid).maps(self.posterior(), self.config.var_mode)
 
     def predict(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std of every agent at points (P, 2) (or (..., N, P, 2)) -> (..., N, P)."""

@@ -1,0 +1,115 @@
+"""The GP-state message one node sends its neighbours each consensus round, and its wire form.
+
+Wire form (little-endian): magic b"CFGP", version u16, dim E u16, sender u32, sample_count u64,
+t_ns i64, then E(E+1)/2 float64 (upper triangle of the sums matrix, row-major, diagonal included)
+and E float64 (the sums vector). About 6.9 KB for E = 40.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+PROTOCOL_VERSION = 1
+_MAGIC = b"CFGP"
+_HEADER = struct.Struct("<4sHHIQq")
+_FLOAT = np.dtype("<f8")
+
+#: why a message was refused; nodes count rejections under these names
+REJECT_REASONS = (
+    "malformed",  # not a GP-state message (magic, length, type)
+    "version",  # a protocol version this node does not speak
+    "shape",  # sums of another basis dimension than the node's
+    "non_finite",  # NaN or inf in the sums
+    "unknown_sender",  # not on the node's team roster
+    "own_sender",  # claims to come from the receiving node itself
+    "duplicate_sender",  # the same sender twice in one round
+    "not_neighbour",  # a sender the round's weights do not link to this node
+)
+
+
+class MessageError(ValueError):
+    """A GP-state message was refused; `reason` is one of REJECT_REASONS."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"GP-state message refused ({reason}): {detail}")
+        self.reason = reason
+
+
+def upper_size(dim: int) -> int:
+    return dim * (dim + 1) // 2
+
+
+@dataclass(frozen=True, eq=False)
+class GPStateMessage:
+    """sender's un-normalised GP state: sums_upper (E(E+1)/2,), vector (E,), the number of its own
+    samples fused so far, and the sender's time t_ns when the state was taken."""
+
+    sender: int
+    sample_count: int
+    sums_upper: np.ndarray
+    vector: np.ndarray
+    t_ns: int
+    version: int = PROTOCOL_VERSION
+
+    @classmethod
+    def from_state(cls, sender: int, sample_count: int, matrix: np.ndarray, vector: np.ndarray, t_ns: int) -> "GPStateMessage":
+        rows, cols = np.triu_indices(matrix.shape[-1])
+        return cls(int(sender), int(sample_count), np.array(matrix[rows, cols]), np.array(vector), int(t_ns))
+
+    @property
+    def dim(self) -> int:
+        return int(np.size(self.vector))
+
+    def matrix(self) -> np.ndarray:
+        """The symmetric (E, E) sums matrix."""
+        dim = self.dim
+        rows, cols = np.triu_indices(dim)
+        out = np.zeros((dim, dim))
+        out[rows, cols] = self.sums_upper
+        out[cols, rows] = self.sums_upper
+        return out
+
+    def validate(self, dim: int) -> None:
+        """Raise MessageError unless this is a version-1 state of basis dimension `dim` with finite sums."""
+        if self.version != PROTOCOL_VERSION:
+            raise MessageError("version", f"sender {self.sender} speaks version {self.version}, this node {PROTOCOL_VERSION}")
+        upper = np.asarray(self.sums_upper)
+        vector = np.asarray(self.vector)
+        if upper.shape != (upper_size(dim),) or vector.shape != (dim,):
+            raise MessageError(
+                "shape",
+                f"sender {self.sender} sent sums of shape {upper.shape} and {vector.shape}, "
+                f"expected ({upper_size(dim)},) and ({dim},) for E = {dim}",
+            )
+        if not (np.all(np.isfinite(upper)) and np.all(np.isfinite(vector))):
+            raise MessageError("non_finite", f"sender {self.sender} sent NaN or inf")
+        if self.sample_count < 0:
+            raise MessageError("malformed", f"sender {self.sender} sent a negative sample count")
+
+    def encode(self) -> bytes:
+        dim = self.dim
+        header = _HEADER.pack(_MAGIC, self.version, dim, self.sender, self.sample_count, self.t_ns)
+        body = np.concatenate([np.asarray(self.sums_upper, dtype=_FLOAT), np.asarray(self.vector, dtype=_FLOAT)])
+        return header + body.tobytes()
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "GPStateMessage":
+        """Parse the wire form; raises MessageError (malformed, version) on anything else."""
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise MessageError("malformed", f"expected bytes, got {type(payload).__name__}")
+        payload = bytes(payload)
+        if len(payload) < _HEADER.size:
+            raise MessageError("malformed", f"{len(payload)} bytes is shorter than the {_HEADER.size}-byte header")
+        magic, version, dim, sender, sample_count, t_ns = _HEADER.unpack_from(payload)
+        if magic != _MAGIC:
+            raise MessageError("malformed", f"bad magic {magic!r}, expected {_MAGIC!r}")
+        if version != PROTOCOL_VERSION:
+            raise MessageError("version", f"sender {sender} speaks version {version}, this node {PROTOCOL_VERSION}")
+        expected = _HEADER.size + (upper_size(dim) + dim) * _FLOAT.itemsize
+        if len(payload) != expected:
+            raise MessageError("malformed", f"{len(payload)} bytes, expected {expected} for E = {dim}")
+        body = np.frombuffer(payload, dtype=_FLOAT, offset=_HEADER.size).astype(np.float64)
+        return cls(sender, sample_count, body[: upper_size(dim)], body[upper_size(dim) :], t_ns, version)

@@ -1,0 +1,131 @@
+"""One agent's GP node for the ground station: fuse own measurements, exchange states, predict maps.
+
+A node runs the same math as the batched team (gp.py) on a single state. A consensus round with
+nodes is: every node publishes `to_message()`, then every node `merge()`s what its neighbours
+published, with the round's weights. Invalid messages are refused, counted in `rejected` and logged;
+the node goes on with the states it accepted (their weights fall back to its own state).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .basis import KLBasis, kl_basis
+from .gp import GPConfig, GPSums, Posterior, accumulate, grid_projector, mix, posterior, predict_points
+from .grid import MapGrid
+from .message import GPStateMessage, MessageError
+from .transport import Transport
+
+_log = logging.getLogger(__name__)
+
+
+class GPNode:
+    """Agent `agent_id` of a team whose members are `roster` (the ids it accepts messages from).
+
+    team_size is the N in c = sigma_n^2 / N; it defaults to the roster's size. Tell the node when the
+    team changes (set `team_size`), e.g. after an agent has dropped out for good.
+    """
+
+    def __init__(
+        self,
+        agent_id: int,
+        roster: Iterable[int],
+        basis: KLBasis | None = None,
+        config: GPConfig = GPConfig(),
+        team_size: int | None = None,
+    ) -> None:
+        self.agent_id = int(agent_id)
+        self.roster = frozenset(int(i) for i in roster) | {self.agent_id}
+        self.basis = basis if basis is not None else kl_basis()
+        self.config = config
+        self.team_size = len(self.roster) if team_size is None else int(team_size)
+        self.sums = GPSums.zeros((), self.basis.dim)
+        self.rejected: Counter[str] = Counter()
+        self.missing = 0  # neighbours given a weight whose message did not arrive or was refused
+
+    def fuse(self, x: np.ndarray, y: np.ndarray | float) -> None:
+        """Fuse own measurements y (K,) (or a scalar) taken at x (K, 2) (or (2,))."""
+        points = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        values = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        if points.shape != (values.shape[0], 2):
+            raise ValueError(f"fuse needs x of shape (K, 2) and y of shape (K,), got {points.shape} and {values.shape}")
+        if not (np.all(np.isfinite(points)) and np.all(np.isfinite(values))):
+            raise ValueError(f"node {self.agent_id}: refusing to fuse a NaN or inf measurement")
+        accumulate(self.sums, self.basis.features(points), values)
+
+    def to_message(self, t_ns: int) -> GPStateMessage:
+        return GPStateMessage.from_state(self.agent_id, int(self.sums.samples), self.sums.matrix, self.sums.vector, t_ns)
+
+    def publish(self, transport: Transport, t_ns: int) -> None:
+        transport.publish(self.to_message(t_ns))
+
+    def receive_and_merge(self, transport: Transport, weights: Mapping[int, float]) -> int:
+        """Read the neighbours named in `weights` from `transport` and merge them."""
+        return self.merge(transport.receive(weights.keys()), weights)
+
+    def merge(self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float]) -> int:
+        """One consensus round: state <- W_ii state + sum_j W_ij state_j over the accepted messages.
+
+        weights maps neighbour id -> W_ij (this node's row of a doubly-stochastic W, W_ii implied as
+        1 - sum). Returns how many messages were merged.
+        """
+        weight_values = np.array([float(w) for w in weights.values()], dtype=np.float64)
+        if not (np.all(np.isfinite(weight_values)) and np.all(weight_values >= 0) and weight_values.sum() <= 1.0 + 1e-12):
+            raise ValueError(f"node {self.agent_id}: consensus weights must be finite, >= 0 and sum to <= 1, got {dict(weights)}")
+        accepted = self._accept(messages, weights)
+        self.missing += len(set(weights) - set(accepted))
+        if not accepted:
+            return 0
+        row = np.array([[1.0 - sum(weights[s] for s in accepted)] + [weights[s] for s in accepted]])
+        matrices = np.stack([self.sums.matrix] + [m.matrix() for m in accepted.values()])
+        vectors = np.stack([self.sums.vector] + [np.asarray(m.vector) for m in accepted.values()])
+        matrix, vector = mix(row, matrices, vectors)
+        self.sums.matrix, self.sums.vector = matrix[0], vector[0]
+        return len(accepted)
+
+    def _accept(self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float]) -> dict[int, GPStateMessage]:
+        valid: list[GPStateMessage] = []
+        for item in messages:
+            try:
+                message = item if isinstance(item, GPStateMessage) else GPStateMessage.decode(item)
+                message.validate(self.basis.dim)
+                if message.sender == self.agent_id:
+                    raise MessageError("own_sender", f"a message claims to come from node {self.agent_id} itself")
+                if message.sender not in self.roster:
+                    raise MessageError("unknown_sender", f"sender {message.sender} is not on the roster {sorted(self.roster)}")
+                if message.sender not in weights:
+                    raise MessageError("not_neighbour", f"no consensus weight for sender {message.sender} this round")
+            except MessageError as error:
+                self._reject(error)
+                continue
+            valid.append(message)
+        counts = Counter(m.sender for m in valid)
+        accepted = {}
+        for message in valid:
+            if counts[message.sender] > 1:
+                # two states from one sender in one round: neither can be trusted over the other
+                self._reject(MessageError("duplicate_sender", f"sender {message.sender} sent {counts[message.sender]} states in one round"))
+            else:
+                accepted[message.sender] = message
+        return accepted
+
+    def _reject(self, error: MessageError) -> None:
+        self.rejected[error.reason] += 1
+        log = _log.warning if self.rejected[error.reason] == 1 else _log.debug  # once per reason, then quietly
+        log("node %d: %s", self.agent_id, error)
+
+    # -- prediction --------------------------------------------------------------------------
+    def posterior(self) -> Posterior:
+        return posterior(self.basis, self.sums.matrix, self.sums.vector, self.team_size, self.config.noise_var)
+
+    def maps(self, grid: MapGrid) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std maps (H, W)."""
+        return grid_projector(self.basis, grid).maps(self.posterior(), self.config.var_mode)
+
+    def predict(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std at points (P, 2) -> (P,), (P,)."""
+        return predict_points(self.basis, self.posterior(), points, self.config.var_mode)
