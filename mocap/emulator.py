@@ -14,6 +14,7 @@ Serving rules that keep both real clients decoding (ecosystem.md A.2b):
 from __future__ import annotations
 
 import collections
+import math
 import multiprocessing as mp
 import select
 import socket
@@ -154,11 +155,12 @@ class NatNetEmulator:
         self.command_socket.close()
         self.data_socket.close()
 
-    def run(self) -> None:
+    def run(self, duration_s: float | None = None) -> None:
         period = 1.0 / self.config.rate_hz
         next_frame = time.monotonic()
+        end = math.inf if duration_s is None else next_frame + duration_s
         readers: list = [self.command_socket] + ([self.control] if self.control is not None else [])
-        while self.running:
+        while self.running and time.monotonic() < end:
             now = time.monotonic()
             wake = min(next_frame, self.outbox[0][0]) if self.outbox else next_frame
             readable, _, _ = select.select(readers, [], [], max(0.0, wake - now))
