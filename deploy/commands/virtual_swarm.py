@@ -1,0 +1,87 @@
+"""`cfswarm virtual-swarm`: serve N virtual Crazyflies over udp:// until interrupted."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "virtual-swarm"
+HELP = "serve N virtual Crazyflies that unmodified cflib connects to over udp://HOST:BASE_PORT+i"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--count", type=int, default=3, help="number of Crazyflies (default 3)")
+    parser.add_argument("--base-port", type=int, default=19850, help="UDP port of the first one (default 19850)")
+    parser.add_argument("--host", default="127.0.0.1", help="IPv4 address to serve on (default 127.0.0.1)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
+    parser.add_argument("--require-arming", action="store_true",
+                        help="require an explicit arming request (CF2.1 default: auto-arm)")
+    parser.add_argument("--protocol-version", type=int, default=12,
+                        help="CRTP protocol version to report; below 12 selects cflib's legacy code paths")
+    faults = parser.add_argument_group("faults (for every Crazyflie, or those given by --faulty)")
+    faults.add_argument("--latency-ms", type=float, default=0.0, help="one-way latency, both directions")
+    faults.add_argument("--jitter-ms", type=float, default=0.0, help="extra random one-way delay, 0..J ms")
+    faults.add_argument("--loss", type=float, default=0.0,
+                        help="loss probability of fire-and-forget traffic, both directions")
+    faults.add_argument("--battery-sag", type=float, default=0.0, help="extra battery voltage drop, V")
+    faults.add_argument("--fault", default="",
+                        help="more FaultConfig fields as key=value,... e.g. downlink_latency_ms=30,motor_failure=1")
+    faults.add_argument("--faulty", default="",
+                        help="comma-separated indexes (0-based) of the Crazyflies that get the faults; default all")
+    faults.add_argument("--at", action="append", default=[], metavar="T:INDEX:FAULTS",
+                        help="at T seconds, set faults of Crazyflie INDEX (or 'all') to key=value,...; "
+                             "'reboot' reboots it, e.g. --at 10:1:outage=1 --at 15:1:outage=0 --at 20:2:reboot")
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+    import sys
+    import threading
+    import time
+
+    from cfswarm.deploy.virtual import FaultConfig, VirtualSwarm
+    from cfswarm.deploy.virtual.schedule import FaultSchedule
+
+    try:
+        base = FaultConfig.parse(args.fault).replace(**_link_overrides(args))
+        faulty = {int(i) for i in args.faulty.split(",") if i.strip()} or set(range(args.count))
+        schedule = FaultSchedule.parse(args.at, args.count)
+    except ValueError as exc:
+        print(f"virtual-swarm: {exc}", file=sys.stderr)
+        return 2
+    faults = [base if i in faulty else FaultConfig() for i in range(args.count)]
+    try:
+        swarm = VirtualSwarm(count=args.count, base_port=args.base_port, host=args.host, faults=faults,
+                             seed=args.seed, require_arming=args.require_arming,
+                             protocol_version=args.protocol_version)
+        swarm.start()
+    except (OSError, ValueError) as exc:
+        print(f"virtual-swarm: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        for cf in swarm.crazyflies:
+            print(f"{cf.name} {cf.uri}", flush=True)
+        started = time.monotonic()
+        while not stop.is_set():
+            schedule.apply_due(swarm, time.monotonic() - started)
+            stop.wait(0.05)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        swarm.stop()
+    return 0
+
+
+def _link_overrides(args: argparse.Namespace) -> dict:
+    """The shorthand options, applied to both directions where given."""
+    overrides = {}
+    if args.latency_ms:
+        overrides.update(uplink_latency_ms=args.latency_ms, downlink_latency_ms=args.latency_ms)
+    if args.jitter_ms:
+        overrides.update(uplink_jitter_ms=args.jitter_ms, downlink_jitter_ms=args.jitter_ms)
+    if args.loss:
+        overrides.update(uplink_loss=args.loss, downlink_loss=args.loss)
+    if args.battery_sag:
+        overrides["battery_sag_v"] = args.battery_sag
+    return overrides

@@ -1,0 +1,538 @@
+"""One virtual Crazyflie: its CRTP dispatcher, sessions, link faults and onboard firmware state.
+
+It owns one UDP socket and is driven by the swarm's event loop (`swarm.py`): `on_readable` when a
+datagram waits, `service` on every loop turn (delay lines, log timers, sessions) and `control_step`
+once per physics step. Its true and estimated state live in rows of the swarm's batched physics and
+estimator arrays.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import random
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cfswarm.deploy.virtual import link, localization, platform, variables
+from cfswarm.deploy.virtual.commander import (
+    META_NOTIFY_SETPOINT_STOP, PRIORITY_CRTP, PRIORITY_HIGHLEVEL, SetpointArbiter, decode_generic, decode_legacy,
+)
+from cfswarm.deploy.virtual.crtp import MAX_PAYLOAD, OutOfRange, Packet, Port, is_fire_and_forget, is_null_header
+from cfswarm.deploy.virtual.estimator import SwarmEstimator, wrap_deg
+from cfswarm.deploy.virtual.faults import DelayLine, FaultConfig
+from cfswarm.deploy.virtual.high_level import HighLevelCommander
+from cfswarm.deploy.virtual.log import CONTROL_CHANNEL as LOG_CONTROL, TOC_CHANNEL as LOG_TOC, LogService, LogSession
+from cfswarm.deploy.virtual.mem import MemoryService
+from cfswarm.deploy.virtual.param import ParamService, ParamStore
+from cfswarm.deploy.virtual.physics import GRAVITY, SwarmPhysics, euler_to_quaternion
+from cfswarm.deploy.virtual.supervisor import Supervisor, WatchdogStage
+
+logger = logging.getLogger(__name__)
+
+SESSION_TIMEOUT_S = 1.0  # CONFIG_RADIO_ACTIVITY_TIMEOUT_MS
+MAX_DATAGRAM = 1 + MAX_PAYLOAD
+READS_PER_TURN = 64  # datagrams drained per socket per loop turn, so one busy peer cannot starve the rest
+LOW_BATTERY_V, SHUTDOWN_BATTERY_V = 3.2, 3.0  # F PM_BAT_LOW_VOLTAGE, the cut-off
+
+
+@dataclass
+class Session:
+    """One client, known by its address: its log blocks and when it last spoke."""
+
+    address: tuple[str, int]
+    log: LogSession
+    last_rx: float
+
+
+@dataclass
+class LinkStats:
+    rx: int = 0
+    tx: int = 0
+    dropped: int = 0  # by a loss or outage fault
+    garbled: int = 0  # empty, oversized or malformed datagrams and payloads
+    unknown_port: int = 0
+    unknown_channel: int = 0
+    out_of_range: int = 0  # TOC ids, block ids, mem ids past the end
+    probes: int = 0
+    sessions_expired: int = 0
+    send_errors: int = 0
+    counts: dict = field(default_factory=collections.Counter)  # per (port, channel) received
+
+    def as_dict(self) -> dict:
+        out = {k: v for k, v in self.__dict__.items() if k != "counts"}
+        out["by_port"] = dict(self.counts)
+        return out
+
+
+class VirtualCrazyflie:
+    def __init__(self, index: int, name: str, sock: socket.socket, physics: SwarmPhysics,
+                 estimator: SwarmEstimator, faults: FaultConfig | None = None, seed: int = 0,
+                 protocol_version: int = platform.PROTOCOL_VERSION, require_arming: bool = False,
+                 clock=None):
+        self.index = index
+        self.name = name
+        self.sock = sock
+        self.physics = physics
+        self.estimator = estimator
+        self.protocol_version = protocol_version
+        self._clock = clock or time.monotonic
+        self._rng = random.Random(seed)
+        self._faults = faults or FaultConfig()
+        self.stats = LinkStats()
+        self._uplink = DelayLine(self._rng)
+        self._downlink = DelayLine(self._rng)
+        self._pending_calls: collections.deque = collections.deque()  # run on the loop thread
+        start = tuple(float(v) for v in physics.position[index])
+        self.params = ParamStore(variables.param_toc(start), on_change=self._param_changed)
+        self.param_service = ParamService(self.params, protocol_version)
+        self.log_service = LogService(variables.log_toc(self))
+        self.memory = MemoryService()
+        self.commander = SetpointArbiter()
+        self.high_level = HighLevelCommander()
+        self.supervisor = Supervisor(auto_arm=not require_arming)
+        self.sessions: dict[tuple[str, int], Session] = {}
+        self._warned: set[str] = set()
+        self._boot(self._clock())
+        self.set_faults(self._faults)
+
+    # public API ---------------------------------------------------------------------------
+    @property
+    def uri(self) -> str:
+        host, port = self.sock.getsockname()[:2]
+        return f"udp://{host}:{port}"
+
+    @property
+    def faults(self) -> FaultConfig:
+        return self._faults
+
+    def set_faults(self, faults: FaultConfig) -> None:
+        """Change the faults now; safe from any thread."""
+        self._faults = faults
+        self.physics.extra_sag_v[self.index] = faults.battery_sag_v
+        self.physics.motor_failed[self.index] = faults.motor_failure
+
+    def reboot(self) -> None:
+        """Restart the firmware: params to defaults (plus stored ones), no log blocks, motors off; socket kept."""
+        self._pending_calls.append(lambda now: self._boot(now))
+
+    def set_param(self, full_name: str, value: float) -> None:
+        """Change a param as the firmware itself would, pushing VALUE_UPDATED to every client."""
+        ident = self.params.toc.ident(full_name)
+        self._pending_calls.append(lambda now: self._firmware_sets_param(ident, value))
+
+    @property
+    def true_position(self) -> tuple[float, float, float]:
+        return tuple(float(v) for v in self.physics.position[self.index])
+
+    @property
+    def true_velocity(self) -> tuple[float, float, float]:
+        return tuple(float(v) for v in self.physics.velocity[self.index])
+
+    @property
+    def true_quaternion(self) -> tuple[float, float, float, float]:
+        roll, pitch = self.physics.roll_pitch_rad()
+        q = euler_to_quaternion(roll[self.index], pitch[self.index], math.radians(self.physics.yaw_deg[self.index]))
+        return tuple(float(v) for v in q)
+
+    @property
+    def estimated_position(self) -> tuple[float, float, float]:
+        return tuple(float(v) for v in self.estimator.position[self.index])
+
+    @property
+    def is_flying(self) -> bool:
+        return self.supervisor.flying
+
+    @property
+    def is_locked(self) -> bool:
+        return self.supervisor.locked
+
+    @property
+    def battery_voltage(self) -> float:
+        return float(self.physics.battery_voltage()[self.index])
+
+    # values the log TOC reads -----------------------------------------------------------------
+    @property
+    def est_position(self) -> np.ndarray:
+        return self.estimator.position[self.index]
+
+    @property
+    def est_velocity(self) -> np.ndarray:
+        return self.estimator.velocity[self.index]
+
+    @property
+    def position_variance(self) -> np.ndarray:
+        return self.estimator.var_p[self.index]
+
+    @property
+    def est_yaw_deg(self) -> float:
+        return wrap_deg(float(self.physics.yaw_deg[self.index] + self.estimator.yaw_bias_deg[self.index]))
+
+    @property
+    def est_attitude_deg(self) -> tuple[float, float, float]:
+        roll, pitch = self.physics.roll_pitch_rad()
+        return math.degrees(roll[self.index]), math.degrees(pitch[self.index]), self.est_yaw_deg
+
+    @property
+    def est_quaternion(self) -> tuple[float, float, float, float]:
+        roll, pitch, yaw = (math.radians(a) for a in self.est_attitude_deg)
+        return tuple(float(v) for v in euler_to_quaternion(roll, pitch, yaw))
+
+    @property
+    def acceleration_g(self) -> np.ndarray:
+        return self.physics.acceleration[self.index] / GRAVITY
+
+    @property
+    def angular_rate_dps(self) -> tuple[float, float, float]:
+        return 0.0, 0.0, float(self.physics.yaw_rate_dps[self.index])
+
+    @property
+    def thrust_pwm(self) -> float:
+        thrust = float(np.linalg.norm(self.physics.thrust[self.index]))
+        return min(65535.0, thrust / self.physics.limits.max_thrust_n * 65535.0)
+
+    @property
+    def battery_level(self) -> int:
+        fraction = (self.battery_voltage - SHUTDOWN_BATTERY_V) / (4.1 - SHUTDOWN_BATTERY_V)
+        return int(round(100 * min(max(fraction, 0.0), 1.0)))
+
+    @property
+    def power_state(self) -> int:
+        voltage = self.battery_voltage
+        if voltage < SHUTDOWN_BATTERY_V:
+            return 4
+        return 3 if voltage < LOW_BATTERY_V else 0
+
+    @property
+    def supervisor_bits(self) -> int:
+        return self.supervisor.bitfield(self.high_level.active, self.high_level.trajectory_finished)
+
+    @property
+    def rssi(self) -> int:
+        return 35
+
+    @property
+    def is_connected(self) -> int:
+        return int(bool(self.sessions))
+
+    @property
+    def last_ext_position(self) -> np.ndarray:
+        return self._ext_position
+
+    @property
+    def last_ext_quaternion(self) -> np.ndarray:
+        return self._ext_quaternion
+
+    # boot and reactions -------------------------------------------------------------------
+    def _boot(self, now: float) -> None:
+        self.boot_time = now
+        self.params.load_defaults()
+        for session in self.sessions.values():
+            session.log.reset()
+        self.sessions.clear()
+        self.memory.reset()
+        self.commander.reset()
+        self.high_level.reset()
+        self.supervisor.reset()
+        self._ext_position = np.zeros(3)
+        self._ext_quaternion = np.array([0.0, 0.0, 0.0, 1.0])
+        self.estimator.reset(self.index, self._initial_position())
+
+    def _initial_position(self) -> np.ndarray:
+        return np.array([self.params.get(f"kalman.initial{axis}") for axis in "XYZ"])
+
+    def _param_changed(self, ident: int, value: float) -> None:
+        name = self.params.toc.entries[ident].full_name
+        if name == "kalman.resetEstimation" and value:
+            self.estimator.reset(self.index, self._initial_position(), rng_bias=False)
+        elif name == "stabilizer.stop" and value:
+            self.supervisor.lock("stabilizer.stop")
+
+    def _firmware_sets_param(self, ident: int, value: float) -> None:
+        self.params.set(ident, value)
+        update = self.param_service.value_updated(ident)
+        for address in list(self.sessions):
+            self._send(update, address)
+
+    # datagrams in -----------------------------------------------------------------------
+    def on_readable(self, now: float) -> None:
+        for _ in range(READS_PER_TURN):
+            try:
+                data, address = self.sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # e.g. ECONNREFUSED left by an earlier send to a closed client port
+                self.stats.send_errors += 1
+                logger.debug("%s: recvfrom: %s", self.name, exc)
+                continue
+            self._receive(data, address, now)
+
+    def _receive(self, data: bytes, address: tuple[str, int], now: float) -> None:
+        self.stats.rx += 1
+        faults = self._faults
+        if faults.outage:
+            self.stats.dropped += 1
+            return
+        if not data or len(data) > MAX_DATAGRAM:
+            self._bad("garbled", f"datagram of {len(data)} bytes from {address}")
+            return
+        if faults.uplink_loss and len(data) > 1 and is_fire_and_forget(data[0] >> 4, data[0] & 3, data[1:]):
+            if self._rng.random() < faults.uplink_loss:
+                self.stats.dropped += 1
+                return
+        if faults.uplink_latency_ms or faults.uplink_jitter_ms or len(self._uplink):
+            self._uplink.push((data, address), now, faults.uplink_latency_ms, faults.uplink_jitter_ms)
+        else:
+            self._dispatch(data, address, now)
+
+    def _dispatch(self, data: bytes, address: tuple[str, int], now: float) -> None:
+        if is_null_header(data[0]):
+            if len(data) == 1:
+                self.stats.probes += 1
+                self._send_raw(link.PROBE_REPLY, address)
+            return  # F drops null packets
+        session = self.sessions.get(address)
+        if session is None:
+            session = Session(address, LogSession(self.log_service.toc), now)
+            self.sessions[address] = session
+        session.last_rx = now
+        pk = Packet.decode(data)
+        self.stats.counts[(pk.port, pk.channel)] += 1
+        try:
+            handled = self._handle(pk, session, now)
+        except OutOfRange as exc:
+            self._bad("out_of_range", str(exc))
+            if exc.reply is not None:
+                self._send(Packet(pk.port, pk.channel, exc.reply), session.address)
+            return
+        except (struct.error, IndexError, ValueError) as exc:
+            self._bad("garbled", f"malformed port {pk.port} channel {pk.channel} payload {pk.payload.hex()}: {exc}")
+            return
+        if handled is False:
+            self._bad("unknown_channel", f"port {pk.port} channel {pk.channel}")
+
+    def _handle(self, pk: Packet, session: Session, now: float) -> bool | None:
+        """Dispatch by port; returns False for a channel this firmware does not serve."""
+        port, ch, payload = pk.port, pk.channel, pk.payload
+        reply = None
+        if port == Port.LINK:
+            reply = link.handle(ch, payload)
+        elif not payload:
+            self._bad("garbled", f"empty payload on port {port} channel {ch}")
+            return None
+        elif port == Port.PLATFORM:
+            if ch == platform.VERSION_CHANNEL:
+                reply = platform.version_reply(payload, self.protocol_version)
+            elif ch == platform.COMMAND_CHANNEL:
+                reply = self._platform_command(payload, now)
+            elif ch == platform.APP_CHANNEL:
+                reply = payload  # no app runs on the virtual firmware; echo like the app-channel example
+        elif port == Port.LOG:
+            if ch == LOG_TOC:
+                reply = self.log_service.toc_request(payload)
+            elif ch == LOG_CONTROL:
+                reply = session.log.control(payload, now)
+            else:
+                return False
+        elif port == Port.PARAM:
+            reply = self.param_service.handle(pk)
+        elif port == Port.MEM:
+            reply = self.memory.handle(ch, payload)
+        elif port == Port.COMMANDER:
+            self._legacy_setpoint(payload, now)
+        elif port == Port.GENERIC_SETPOINT:
+            self._generic_setpoint(ch, payload, now)
+        elif port == Port.HIGH_LEVEL:
+            reply = self._high_level(payload, now)
+        elif port == Port.LOCALIZATION:
+            self._localization(ch, payload, now)
+        elif port == Port.SUPERVISOR:
+            reply = self.supervisor.handle(ch, payload, now, self.high_level.active,
+                                           self.high_level.trajectory_finished)
+            if ch == 1 and payload[0] == 3:
+                self.commander.disable()
+        elif port == Port.CONSOLE:
+            return None
+        else:
+            self._bad("unknown_port", f"port {port} channel {ch}")
+            return None
+        if reply is not None:
+            self._send(Packet(port, ch, reply), session.address)
+        return None
+
+    def _platform_command(self, payload: bytes, now: float) -> bytes | None:
+        """Legacy p13/c0 (protocol < 12 arming and recovery), continuous wave, user notification."""
+        cmd = payload[0]
+        if cmd == platform.PLATFORM_ARM and len(payload) >= 2:
+            ok = self.supervisor.request_arming(bool(payload[1]), now)
+            return bytes((cmd, ok, self.supervisor.armed))
+        if cmd == platform.PLATFORM_CRASH_RECOVERY:
+            ok = self.supervisor.request_crash_recovery()
+            return bytes((cmd, ok, not self.supervisor.crashed))
+        if cmd == platform.PLATFORM_USER_NOTIFICATION:
+            return payload
+        return None
+
+    def _legacy_setpoint(self, payload: bytes, now: float) -> None:
+        setpoint = decode_legacy(payload)
+        if setpoint is None:
+            raise ValueError("legacy setpoint shorter than 14 bytes")
+        if self.commander.offer_legacy(setpoint, now):
+            self.high_level.stop()
+
+    def _generic_setpoint(self, channel: int, payload: bytes, now: float) -> None:
+        if channel == 1:  # meta
+            if payload[0] == META_NOTIFY_SETPOINT_STOP:
+                self.commander.relax()
+            return
+        setpoint = decode_generic(payload)
+        if setpoint is None:
+            raise ValueError(f"generic setpoint type {payload[0]} unknown or short")
+        if self.commander.offer(setpoint, PRIORITY_CRTP, now):
+            self.high_level.stop()
+
+    def _high_level(self, payload: bytes, now: float) -> bytes:
+        blocked = not self.supervisor.can_fly
+        est_yaw = math.radians(self.est_yaw_deg)
+        ret, mask = self.high_level.handle(payload, int(self.params.get("hlCommander.groupmask")),
+                                           self.est_position.copy(), est_yaw, now,
+                                           bytes(self.memory.trajectory), blocked)
+        if mask is not None:
+            self.params.set(self.params.toc.ident("hlCommander.groupmask"), mask)
+        head = (payload + bytes(3))[:3]
+        return head + bytes((ret,))
+
+    def _localization(self, channel: int, payload: bytes, now: float) -> None:
+        message = localization.decode(channel, payload, own_id=self.index)
+        if isinstance(message, localization.LegacyEmergency):
+            if message.watchdog:
+                self.supervisor.feed_emergency_watchdog(now)
+            else:
+                self.supervisor.lock("emergency stop (legacy)")
+                self.commander.disable()
+        elif isinstance(message, localization.ExternalPosition):
+            self._ext_position = np.array(message.position)
+            self.estimator.measure_position(self.index, self._ext_position, self.params.get("locSrv.extPosStdDev"))
+            if message.quaternion is not None:
+                self._ext_quaternion = np.array(message.quaternion)
+                qx, qy, qz, qw = message.quaternion
+                yaw = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
+                self.estimator.measure_yaw(self.index, yaw, float(self.physics.yaw_deg[self.index]))
+
+    def _bad(self, kind: str, detail: str) -> None:
+        setattr(self.stats, kind, getattr(self.stats, kind) + 1)
+        # The first of each kind at warning level, the rest at debug, so a flood cannot flood the log.
+        level = logging.DEBUG if kind in self._warned else logging.WARNING
+        self._warned.add(kind)
+        logger.log(level, "%s: %s: %s", self.name, kind, detail)
+
+    # datagrams out ----------------------------------------------------------------------
+    def _send(self, pk: Packet, address: tuple[str, int]) -> None:
+        faults = self._faults
+        if faults.outage:
+            self.stats.dropped += 1
+            return
+        if faults.downlink_loss and pk.is_fire_and_forget and self._rng.random() < faults.downlink_loss:
+            self.stats.dropped += 1
+            return
+        data = pk.encode()
+        if faults.downlink_latency_ms or faults.downlink_jitter_ms or len(self._downlink):
+            self._downlink.push((data, address), self._clock(), faults.downlink_latency_ms, faults.downlink_jitter_ms)
+        else:
+            self._send_raw(data, address)
+
+    def _send_raw(self, data: bytes, address: tuple[str, int]) -> None:
+        if self._faults.outage:
+            self.stats.dropped += 1
+            return
+        try:
+            self.sock.sendto(data, address)
+            self.stats.tx += 1
+        except OSError as exc:
+            self.stats.send_errors += 1
+            logger.debug("%s: sendto %s: %s", self.name, address, exc)
+
+    # the loop's hooks -----------------------------------------------------------------------
+    def service(self, now: float) -> None:
+        while self._pending_calls:
+            self._pending_calls.popleft()(now)
+        for data, address in self._uplink.pop_due(now):
+            self._dispatch(data, address, now)
+        for data, address in self._downlink.pop_due(now):
+            self._send_raw(data, address)
+        uptime_ms = int((now - self.boot_time) * 1000)
+        for address, session in list(self.sessions.items()):
+            if now - session.last_rx > SESSION_TIMEOUT_S:
+                # F logRunBlock: not connected -> logReset(); crtpReset().
+                session.log.reset()
+                del self.sessions[address]
+                self.stats.sessions_expired += 1
+                continue
+            if session.log.blocks:
+                for pk in session.log.due_packets(now, uptime_ms):
+                    self._send(pk, address)
+
+    def next_deadline(self) -> float:
+        deadlines = [s.log.next_due() for s in self.sessions.values()]
+        deadlines += [s.last_rx + SESSION_TIMEOUT_S for s in self.sessions.values()]
+        for line in (self._uplink, self._downlink):
+            due = line.next_due()
+            if due is not None:
+                deadlines.append(due)
+        if self._pending_calls:
+            deadlines.append(0.0)
+        return min(deadlines, default=math.inf)
+
+    def control_step(self, now: float) -> None:
+        """Before a physics step: arbitrate setpoints, run the watchdogs, write this vehicle's targets."""
+        sup, arb, i = self.supervisor, self.commander, self.index
+        hl_setpoint = self.high_level.setpoint(now)
+        if self.high_level.active or arb.priority <= PRIORITY_HIGHLEVEL:
+            arb.offer(hl_setpoint, PRIORITY_HIGHLEVEL, now)
+        stage = sup.watchdog_stage(arb.age(now)) if sup.flying else WatchdogStage.OK
+        if stage == WatchdogStage.SHUTDOWN:
+            sup.lock("commander watchdog: no setpoint for 2 s")
+        if sup.locked or sup.crashed:
+            arb.disable()
+            self.high_level.stop()
+        setpoint = arb.setpoint
+        tg = self.physics.targets
+        tg.motors_on[i] = sup.can_fly and not setpoint.motors_off
+        level_out = stage == WatchdogStage.LEVEL_OUT
+        for axis in range(3):
+            value = setpoint.position[axis]
+            held = value is not None and not (level_out and axis < 2)
+            tg.position[i, axis] = value if held else 0.0
+            tg.position_mask[i, axis] = 1.0 if held else 0.0
+        velocity = np.array(setpoint.velocity)
+        if setpoint.body_velocity:
+            yaw = math.radians(self.est_yaw_deg)
+            c, s = math.cos(yaw), math.sin(yaw)
+            velocity[:2] = (c * velocity[0] - s * velocity[1], s * velocity[0] + c * velocity[1])
+        if level_out:
+            velocity[:2] = 0.0
+        tg.velocity[i] = velocity
+        tg.acceleration[i] = 0.0 if level_out else setpoint.acceleration
+        tilt = setpoint.tilt_deg
+        tg.tilt_mode[i] = level_out or tilt is not None
+        tg.tilt_rad[i] = (0.0, 0.0) if level_out or tilt is None else (math.radians(tilt[0]), math.radians(tilt[1]))
+        tg.thrust_mode[i] = setpoint.thrust is not None
+        tg.thrust_fraction[i] = (setpoint.thrust or 0.0) / 65535.0
+        tg.yaw_absolute[i] = setpoint.yaw_deg is not None and not level_out
+        tg.yaw_deg[i] = setpoint.yaw_deg or 0.0
+        tg.yaw_rate_dps[i] = 0.0 if level_out else setpoint.yaw_rate_dps
+
+    def after_step(self, now: float) -> None:
+        """After a physics step: flying state, crashes, the e-stop watchdog."""
+        p, i = self.physics, self.index
+        airborne = bool(not p.on_ground[i])
+        was_locked = self.supervisor.locked
+        self.supervisor.update(now, airborne, bool(p.on_ground[i]), float(p.impact_speed[i]),
+                               p.limits.crash_speed_mps)
+        if self.supervisor.locked and not was_locked:
+            logger.warning("%s locked: %s", self.name, self.supervisor.lock_reason)

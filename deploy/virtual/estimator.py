@@ -1,0 +1,90 @@
+"""The onboard state estimator of every virtual Crazyflie, batched over the swarm.
+
+Like the firmware's Kalman filter, it dead-reckons on the IMU (the true acceleration plus a slowly
+wandering accelerometer bias) and is corrected only by external positions (extpos/extpose). Without
+them the estimate drifts away from the truth, quadratically in time, so a lost mocap makes the
+controller fly a vehicle whose position it no longer knows, as on the real drone.
+
+Each axis is a two-state (position, velocity) Kalman filter. Its position variance is what the log's
+`kalman.varP*` report: under a 100 Hz mocap it settles to a steady value (cflib's `reset_estimator`
+then finishes) and without one it keeps growing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Acceleration noise density of the filter, (m/s^2)^2 / Hz.
+ACC_PROCESS_NOISE = 0.5
+MAX_VARIANCE = 100.0
+# F stdDevInitialPosition_xy = 100, _z = 1, stdDevInitialVelocity = 0.01.
+INITIAL_POSITION_VARIANCE = np.array([1e4, 1e4, 1.0])
+INITIAL_VELOCITY_VARIANCE = 1e-4
+# True accelerometer bias: spread at boot (m/s^2) and random walk (m/s^2 per sqrt(s)).
+ACC_BIAS_AT_BOOT = 0.02
+ACC_BIAS_WALK = 0.005
+YAW_BIAS_WALK_DEG = 0.2
+
+
+class SwarmEstimator:
+    """Position/velocity/yaw estimates of N vehicles."""
+
+    def __init__(self, count: int, rng: np.random.Generator):
+        self.rng = rng
+        self.position = np.zeros((count, 3))
+        self.velocity = np.zeros((count, 3))
+        # Per axis covariance [[P00, P01], [P01, P11]].
+        self.p00 = np.tile(INITIAL_POSITION_VARIANCE, (count, 1))
+        self.p01 = np.zeros((count, 3))
+        self.p11 = np.full((count, 3), INITIAL_VELOCITY_VARIANCE)
+        self.acc_bias = np.zeros((count, 3))
+        self.yaw_bias_deg = np.zeros(count)
+
+    @property
+    def var_p(self) -> np.ndarray:
+        return self.p00
+
+    def reset(self, index: int, position, rng_bias: bool = True) -> None:
+        """kalman.resetEstimation or boot: back to the initial position, knowing little."""
+        self.position[index] = position
+        self.velocity[index] = 0.0
+        self.p00[index] = INITIAL_POSITION_VARIANCE
+        self.p01[index] = 0.0
+        self.p11[index] = INITIAL_VELOCITY_VARIANCE
+        if rng_bias:
+            self.acc_bias[index] = self.rng.normal(0.0, ACC_BIAS_AT_BOOT, 3)
+        self.yaw_bias_deg[index] = 0.0
+
+    def predict(self, true_acceleration: np.ndarray, at_rest: np.ndarray, dt: float) -> None:
+        """IMU dead reckoning for the whole swarm; a vehicle resting on the ground knows it is still."""
+        self.acc_bias += self.rng.normal(0.0, ACC_BIAS_WALK * np.sqrt(dt), self.acc_bias.shape)
+        self.velocity += (true_acceleration + self.acc_bias) * dt
+        self.velocity[at_rest] = 0.0
+        self.position += self.velocity * dt
+        q = ACC_PROCESS_NOISE
+        self.p00 += 2 * dt * self.p01 + dt * dt * self.p11 + q * dt ** 3 / 3
+        self.p01 += dt * self.p11 + q * dt * dt / 2
+        self.p11 += q * dt
+        np.minimum(self.p00, MAX_VARIANCE, out=self.p00)
+        self.yaw_bias_deg += self.rng.normal(0.0, YAW_BIAS_WALK_DEG * np.sqrt(dt), self.yaw_bias_deg.shape)
+
+    def measure_position(self, index: int, position, std_dev: float) -> None:
+        """One external position, a Kalman update on each axis."""
+        r = max(float(std_dev), 1e-4) ** 2
+        p00, p01, p11 = self.p00[index], self.p01[index], self.p11[index]
+        s = p00 + r
+        k0, k1 = p00 / s, p01 / s
+        innovation = np.asarray(position, dtype=float) - self.position[index]
+        self.position[index] += k0 * innovation
+        self.velocity[index] += k1 * innovation
+        self.p11[index] = p11 - k1 * p01
+        self.p00[index] = (1 - k0) * p00
+        self.p01[index] = (1 - k0) * p01
+
+    def measure_yaw(self, index: int, measured_yaw_deg: float, true_yaw_deg: float) -> None:
+        """extpose's orientation pins the yaw estimate to the measurement."""
+        self.yaw_bias_deg[index] = wrap_deg(measured_yaw_deg - true_yaw_deg)
+
+
+def wrap_deg(angle: float) -> float:
+    return (angle + 180.0) % 360.0 - 180.0

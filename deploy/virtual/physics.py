@@ -1,0 +1,197 @@
+"""Rigid point-mass dynamics and the onboard position/velocity controller, batched over the swarm.
+
+Every vehicle is a Crazyflie 2.1: 32 g with battery, about 2 g of lift per gram (0.6 N at full
+thrust), linear drag, and a thrust vector that follows the controller's demand with the lag of the
+attitude loop and the motors. The controller flies on the *estimated* state, never the truth, so an
+estimator that drifts takes the vehicle with it.
+
+The commander layer writes one row of `ControlTargets` per vehicle before each step; the step itself
+is vectorised over all vehicles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class AirframeLimits:
+    """Crazyflie 2.1 figures (Bitcraze datasheet; F platform_defaults)."""
+
+    mass_kg: float = 0.032
+    max_thrust_n: float = 0.60
+    drag_n_per_mps: float = 0.012
+    max_tilt_rad: float = np.radians(25.0)
+    attitude_lag_s: float = 0.06
+    yaw_lag_s: float = 0.12
+    max_yaw_rate_dps: float = 200.0
+    # Cascaded PID gains of the position and velocity loops (F posCtlPid / velCtlPid, order of).
+    position_gain: float = 2.0
+    velocity_gain: float = 5.0
+    max_velocity_mps: float = 1.0
+    max_vertical_velocity_mps: float = 1.0
+    yaw_gain: float = 3.0
+    # Touching the ground faster than this tumbles the vehicle.
+    crash_speed_mps: float = 1.5
+
+
+@dataclass(frozen=True)
+class BatteryModel:
+    """A 250 mAh 1S LiPo: open-circuit voltage over the state of charge, internal resistance, load."""
+
+    capacity_ah: float = 0.250
+    internal_ohm: float = 0.15
+    idle_current_a: float = 0.1
+    hover_current_a: float = 2.1
+    soc_points: tuple[float, ...] = (0.0, 0.05, 0.2, 0.5, 0.8, 1.0)
+    ocv_points: tuple[float, ...] = (3.0, 3.45, 3.65, 3.78, 3.95, 4.15)
+
+
+class ControlTargets:
+    """What each vehicle's commander asks of its controller this step (one row per vehicle)."""
+
+    def __init__(self, count: int):
+        self.motors_on = np.zeros(count, dtype=bool)
+        self.position = np.zeros((count, 3))
+        self.position_mask = np.zeros((count, 3))  # 1 where an axis holds a position
+        self.velocity = np.zeros((count, 3))
+        self.acceleration = np.zeros((count, 3))
+        self.tilt_mode = np.zeros(count, dtype=bool)  # horizontal axes flown by roll/pitch angles
+        self.tilt_rad = np.zeros((count, 2))  # roll, pitch (positive pitch accelerates forward)
+        self.thrust_mode = np.zeros(count, dtype=bool)  # vertical axis flown by raw thrust
+        self.thrust_fraction = np.zeros(count)
+        self.yaw_absolute = np.zeros(count, dtype=bool)
+        self.yaw_deg = np.zeros(count)
+        self.yaw_rate_dps = np.zeros(count)
+
+
+class SwarmPhysics:
+    """True state of N vehicles and one fixed-step integrator for all of them."""
+
+    def __init__(self, start_positions: np.ndarray, limits: AirframeLimits = AirframeLimits(),
+                 battery: BatteryModel = BatteryModel()):
+        count = len(start_positions)
+        self.limits = limits
+        self.battery = battery
+        self.ground_z = start_positions[:, 2].copy()
+        self.position = start_positions.astype(float).copy()
+        self.velocity = np.zeros((count, 3))
+        self.acceleration = np.zeros((count, 3))  # what the IMU feels, minus gravity
+        self.thrust = np.zeros((count, 3))  # actual thrust vector, N, world frame
+        self.yaw_deg = np.zeros(count)
+        self.yaw_rate_dps = np.zeros(count)
+        self.on_ground = np.ones(count, dtype=bool)
+        self.impact_speed = np.zeros(count)  # of the last touchdown in this step, 0 if none
+        self.motor_failed = np.zeros(count, dtype=bool)
+        self.state_of_charge = np.ones(count)
+        self.extra_sag_v = np.zeros(count)
+        self.current_a = np.full(count, battery.idle_current_a)
+        self.targets = ControlTargets(count)
+
+    # derived quantities ---------------------------------------------------------------------
+    def roll_pitch_rad(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body roll and pitch (right-handed, ZYX) implied by the thrust vector's direction."""
+        yaw = np.radians(self.yaw_deg)
+        cos_y, sin_y = np.cos(yaw), np.sin(yaw)
+        fx, fy, fz = self.thrust[:, 0], self.thrust[:, 1], np.maximum(self.thrust[:, 2], 1e-9)
+        forward = cos_y * fx + sin_y * fy
+        left = -sin_y * fx + cos_y * fy
+        return np.arctan2(-left, fz), np.arctan2(forward, fz)
+
+    def quaternions(self) -> np.ndarray:
+        """(x, y, z, w) of every vehicle."""
+        roll, pitch = self.roll_pitch_rad()
+        return euler_to_quaternion(roll, pitch, np.radians(self.yaw_deg))
+
+    def battery_voltage(self) -> np.ndarray:
+        ocv = np.interp(self.state_of_charge, self.battery.soc_points, self.battery.ocv_points)
+        return ocv - self.current_a * self.battery.internal_ohm - self.extra_sag_v
+
+    # the step ------------------------------------------------------------------------------
+    def step(self, est_position: np.ndarray, est_velocity: np.ndarray, est_yaw_deg: np.ndarray, dt: float) -> None:
+        lim, tg = self.limits, self.targets
+        mass_g = lim.mass_kg * GRAVITY
+
+        # Cascaded position -> velocity -> acceleration loop on the estimate.
+        position_error = tg.position_mask * (tg.position - est_position)
+        velocity_cmd = tg.velocity + lim.position_gain * position_error
+        horizontal = np.linalg.norm(velocity_cmd[:, :2], axis=1, keepdims=True)
+        velocity_cmd[:, :2] *= np.minimum(1.0, lim.max_velocity_mps / np.maximum(horizontal, 1e-9))
+        np.clip(velocity_cmd[:, 2], -lim.max_vertical_velocity_mps, lim.max_vertical_velocity_mps,
+                out=velocity_cmd[:, 2])
+        acc_cmd = lim.velocity_gain * (velocity_cmd - est_velocity) + tg.acceleration
+
+        # Attitude modes: horizontal acceleration straight from roll/pitch, rotated by the true yaw.
+        yaw = np.radians(self.yaw_deg)
+        cos_y, sin_y = np.cos(yaw), np.sin(yaw)
+        forward = GRAVITY * np.tan(tg.tilt_rad[:, 1])
+        left = -GRAVITY * np.tan(tg.tilt_rad[:, 0])
+        acc_cmd[:, 0] = np.where(tg.tilt_mode, cos_y * forward - sin_y * left, acc_cmd[:, 0])
+        acc_cmd[:, 1] = np.where(tg.tilt_mode, sin_y * forward + cos_y * left, acc_cmd[:, 1])
+
+        demand = lim.mass_kg * (acc_cmd + np.array([0.0, 0.0, GRAVITY]))
+        demand[:, 2] = np.maximum(demand[:, 2], 0.0)
+        raw = tg.thrust_fraction * lim.max_thrust_n
+        tilt_cos = np.cos(np.minimum(np.hypot(tg.tilt_rad[:, 0], tg.tilt_rad[:, 1]), lim.max_tilt_rad))
+        demand[:, 2] = np.where(tg.thrust_mode, raw * tilt_cos, demand[:, 2])
+        # The controller cannot tilt further than its limit nor push harder than the motors.
+        horizontal = np.linalg.norm(demand[:, :2], axis=1)
+        allowed = demand[:, 2] * np.tan(lim.max_tilt_rad)
+        demand[:, :2] *= np.minimum(1.0, allowed / np.maximum(horizontal, 1e-12))[:, None]
+        norm = np.linalg.norm(demand, axis=1)
+        demand *= np.minimum(1.0, lim.max_thrust_n / np.maximum(norm, 1e-12))[:, None]
+        running = tg.motors_on & ~self.motor_failed
+        demand[~running] = 0.0
+
+        self.thrust += (demand - self.thrust) * (1.0 - np.exp(-dt / lim.attitude_lag_s))
+
+        # Yaw: absolute targets through a P loop on the estimated yaw, rates as given.
+        yaw_err = (tg.yaw_deg - est_yaw_deg + 180.0) % 360.0 - 180.0
+        rate_cmd = np.where(tg.yaw_absolute, lim.yaw_gain * yaw_err, tg.yaw_rate_dps)
+        rate_cmd = np.clip(rate_cmd, -lim.max_yaw_rate_dps, lim.max_yaw_rate_dps) * running
+        self.yaw_rate_dps += (rate_cmd - self.yaw_rate_dps) * (1.0 - np.exp(-dt / lim.yaw_lag_s))
+
+        # Dynamics.
+        acc = self.thrust / lim.mass_kg - lim.drag_n_per_mps / lim.mass_kg * self.velocity
+        acc[:, 2] -= GRAVITY
+        self.velocity += acc * dt
+        self.position += self.velocity * dt
+
+        # Ground contact: touching down stops the vehicle; a fast one tumbles.
+        below = self.position[:, 2] <= self.ground_z
+        self.impact_speed = np.where(below & (self.velocity[:, 2] < 0), -self.velocity[:, 2], 0.0)
+        self.position[below, 2] = self.ground_z[below]
+        resting = below & (self.thrust[:, 2] <= mass_g)
+        self.velocity[below, 2] = np.maximum(self.velocity[below, 2], 0.0)
+        self.velocity[resting] = 0.0
+        acc[resting] = 0.0
+        self.on_ground = resting
+        self.yaw_rate_dps[resting & ~running] = 0.0
+        self.yaw_deg = (self.yaw_deg + self.yaw_rate_dps * dt + 180.0) % 360.0 - 180.0
+        self.acceleration = acc
+
+        # Battery: current grows with thrust (power ~ thrust^1.5), the charge runs down.
+        bat = self.battery
+        load = np.linalg.norm(self.thrust, axis=1) / mass_g
+        self.current_a = bat.idle_current_a + bat.hover_current_a * load ** 1.5
+        self.state_of_charge = np.maximum(self.state_of_charge - self.current_a * dt / (bat.capacity_ah * 3600), 0.0)
+
+
+def euler_to_quaternion(roll, pitch, yaw) -> np.ndarray:
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.stack([
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    ], axis=-1)
+
+
+def quaternion_to_yaw_deg(qx: float, qy: float, qz: float, qw: float) -> float:
+    return float(np.degrees(np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))))

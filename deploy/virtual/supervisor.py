@@ -1,0 +1,154 @@
+"""Supervisor, port 9: arming, crash recovery, emergency stop and its keep-alive watchdog, the state
+bitfield, and the commander watchdogs (crtp.md §4.2, §5, §6; F supervisor.c, crtp_supervisor.c).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from dataclasses import dataclass
+
+INFO_CHANNEL, COMMAND_CHANNEL = 0, 1
+CMD_ARM, CMD_CRASH_RECOVERY, CMD_EMERGENCY_STOP, CMD_EMERGENCY_STOP_WATCHDOG = 1, 2, 3, 4
+INFO_BITFIELD = 0x0C
+REPLY_FLAG = 0x80
+
+SETPOINT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
+SETPOINT_SHUTDOWN_S = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
+EMERGENCY_STOP_WATCHDOG_S = 1.0  # DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
+PREFLIGHT_TIMEOUT_S = 30.0  # supervisor.prefltTimeout
+TUMBLE_RIGHTING_S = 2.0  # a tumbled vehicle lying still for this long is upright again (picked up)
+
+
+class Bit(enum.IntEnum):
+    CAN_BE_ARMED = 0
+    ARMED = 1
+    AUTO_ARM = 2
+    CAN_FLY = 3
+    FLYING = 4
+    TUMBLED = 5
+    LOCKED = 6
+    CRASHED = 7
+    HL_ACTIVE = 8
+    HL_TRAJECTORY_FINISHED = 9
+    HL_DISABLED = 10
+
+
+class WatchdogStage(enum.IntEnum):
+    OK = 0
+    LEVEL_OUT = 1
+    SHUTDOWN = 2
+
+
+@dataclass
+class Supervisor:
+    auto_arm: bool = True
+
+    def __post_init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.armed = self.auto_arm
+        self.armed_at = 0.0
+        self.locked = False
+        self.crashed = False
+        self.tumbled = False
+        self.tumbled_since = math.inf
+        self.flying = False
+        self.emergency_watchdog_deadline = math.inf
+        self.lock_reason = ""
+
+    @property
+    def can_be_armed(self) -> bool:
+        return not (self.locked or self.crashed or self.tumbled)
+
+    @property
+    def can_fly(self) -> bool:
+        return self.armed and self.can_be_armed
+
+    def bitfield(self, hl_active: bool, hl_finished: bool) -> int:
+        bits = {
+            Bit.CAN_BE_ARMED: self.can_be_armed,
+            Bit.ARMED: self.armed,
+            Bit.AUTO_ARM: self.auto_arm,
+            Bit.CAN_FLY: self.can_fly,
+            Bit.FLYING: self.flying,
+            Bit.TUMBLED: self.tumbled,
+            Bit.LOCKED: self.locked,
+            Bit.CRASHED: self.crashed,
+            Bit.HL_ACTIVE: hl_active,
+            Bit.HL_TRAJECTORY_FINISHED: hl_finished,
+            Bit.HL_DISABLED: False,
+        }
+        return sum(1 << bit for bit, on in bits.items() if on)
+
+    def lock(self, reason: str) -> None:
+        """ExceptFreeFall then Locked: motors off until reboot."""
+        self.locked = True
+        self.armed = False
+        self.lock_reason = self.lock_reason or reason
+
+    def request_arming(self, arm: bool, now: float) -> bool:
+        if arm and not self.can_be_armed:
+            return False
+        if self.flying and not arm:
+            return False
+        self.armed = arm
+        self.armed_at = now
+        return True
+
+    def request_crash_recovery(self) -> bool:
+        if self.tumbled or self.locked:
+            return False
+        self.crashed = False
+        return True
+
+    def feed_emergency_watchdog(self, now: float) -> None:
+        self.emergency_watchdog_deadline = now + EMERGENCY_STOP_WATCHDOG_S
+
+    def update(self, now: float, airborne: bool, on_ground: bool, impact_speed: float, crash_speed: float) -> None:
+        """Once per physics step: flying state, crashes, the e-stop watchdog, preflight disarm."""
+        if now > self.emergency_watchdog_deadline:
+            self.lock("emergency-stop watchdog expired")
+            self.emergency_watchdog_deadline = math.inf
+        if impact_speed > crash_speed:
+            self.tumbled = True
+            self.crashed = True
+            self.tumbled_since = now
+        if self.tumbled and on_ground and now - self.tumbled_since > TUMBLE_RIGHTING_S:
+            self.tumbled = False
+        if self.flying and not airborne:
+            self.armed_at = now
+        self.flying = airborne
+        if (self.armed and not self.auto_arm and not self.flying and now - self.armed_at > PREFLIGHT_TIMEOUT_S):
+            self.armed = False
+
+    @staticmethod
+    def watchdog_stage(setpoint_age: float) -> WatchdogStage:
+        if setpoint_age > SETPOINT_SHUTDOWN_S:
+            return WatchdogStage.SHUTDOWN
+        if setpoint_age > SETPOINT_LEVEL_OUT_S:
+            return WatchdogStage.LEVEL_OUT
+        return WatchdogStage.OK
+
+    def handle(self, channel: int, payload: bytes, now: float, hl_active: bool, hl_finished: bool) -> bytes | None:
+        cmd = payload[0]
+        if channel == INFO_CHANNEL:
+            bits = self.bitfield(hl_active, hl_finished)
+            if cmd == INFO_BITFIELD:
+                return struct.pack("<BH", cmd | REPLY_FLAG, bits)
+            if 1 <= cmd < INFO_BITFIELD:
+                return struct.pack("<BB", cmd | REPLY_FLAG, (bits >> (cmd - 1)) & 1)
+            return None
+        if cmd == CMD_ARM and len(payload) >= 2:
+            ok = self.request_arming(bool(payload[1]), now)
+            return struct.pack("<BBB", cmd | REPLY_FLAG, ok, self.armed)
+        if cmd == CMD_CRASH_RECOVERY:
+            ok = self.request_crash_recovery()
+            return struct.pack("<BBB", cmd | REPLY_FLAG, ok, not self.crashed)
+        if cmd == CMD_EMERGENCY_STOP:
+            self.lock("emergency stop")
+        elif cmd == CMD_EMERGENCY_STOP_WATCHDOG:
+            self.feed_emergency_watchdog(now)
+        return None

@@ -1,0 +1,235 @@
+"""Many virtual Crazyflies in one process: one UDP socket each, one event-loop thread for all of them.
+
+The loop waits on every socket at once (selectors), answers each datagram as it arrives, fires log
+timers and delay lines on their exact deadlines, and steps the batched physics of the whole swarm at
+a fixed rate in between. Datagrams are served before physics on every turn and the physics catches
+up at most a few steps at a time, so connection traffic is answered even when physics lags behind.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import selectors
+import socket
+import threading
+import time
+from typing import Sequence
+
+import numpy as np
+
+from cfswarm.deploy.virtual.crazyflie import VirtualCrazyflie
+from cfswarm.deploy.virtual.estimator import SwarmEstimator
+from cfswarm.deploy.virtual.faults import FaultConfig
+from cfswarm.deploy.virtual.physics import SwarmPhysics
+from cfswarm.deploy.virtual.platform import PROTOCOL_VERSION
+from cfswarm.mocap.frame import BodyPose
+
+logger = logging.getLogger(__name__)
+
+MAX_CATCH_UP_STEPS = 5
+GRID_SPACING_M = 0.5
+
+
+def default_start_positions(count: int) -> list[tuple[float, float, float]]:
+    """A grid of rows of five, half a metre apart, on the floor."""
+    return [((i % 5) * GRID_SPACING_M, (i // 5) * GRID_SPACING_M, 0.0) for i in range(count)]
+
+
+class VirtualSwarm:
+    """`count` virtual Crazyflies on udp://host:base_port+i (base_port 0: free ports chosen by the OS)."""
+
+    def __init__(self, count: int = 3, base_port: int = 19850, host: str = "127.0.0.1",
+                 body_names: Sequence[str] | None = None, truth_board=None,
+                 faults: FaultConfig | Sequence[FaultConfig] | None = None,
+                 start_positions: Sequence[tuple[float, float, float]] | None = None,
+                 physics_rate_hz: float = 250.0, seed: int = 0, require_arming: bool = False,
+                 protocol_version: int = PROTOCOL_VERSION):
+        if count < 1:
+            raise ValueError(f"count must be at least 1, got {count}")
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise ValueError(f"host {host!r} is not an IPv4 address (cflib's udp driver is AF_INET only)") from None
+        self.count = count
+        self.host = host
+        self.base_port = base_port
+        self.body_names = list(body_names) if body_names is not None else [f"cf{i + 1}" for i in range(count)]
+        if len(self.body_names) != count:
+            raise ValueError(f"{len(self.body_names)} body names given for {count} Crazyflies")
+        if isinstance(faults, FaultConfig) or faults is None:
+            faults = [faults or FaultConfig()] * count
+        if len(faults) != count:
+            raise ValueError(f"{len(faults)} fault configurations given for {count} Crazyflies")
+        positions = list(start_positions) if start_positions is not None else default_start_positions(count)
+        if len(positions) != count:
+            raise ValueError(f"{len(positions)} start positions given for {count} Crazyflies")
+        self._faults = list(faults)
+        self._truth_board = truth_board
+        self._dt = 1.0 / physics_rate_hz
+        self._seed = seed
+        self._require_arming = require_arming
+        self._protocol_version = protocol_version
+        self.physics = SwarmPhysics(np.array(positions, dtype=float))
+        self.estimator = SwarmEstimator(count, np.random.default_rng(seed))
+        self.crazyflies: list[VirtualCrazyflie] = []
+        self.physics_overruns = 0  # turns on which physics fell behind and skipped ahead
+        self.loop_errors = 0
+        self._selector: selectors.BaseSelector | None = None
+        self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
+        self._wake_r: socket.socket | None = None
+        self._wake_w: socket.socket | None = None
+
+    # lifecycle --------------------------------------------------------------------------
+    def start(self) -> "VirtualSwarm":
+        if self._thread is not None:
+            raise RuntimeError("virtual swarm already started")
+        self._selector = selectors.DefaultSelector()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._selector.register(self._wake_r, selectors.EVENT_READ, None)
+        try:
+            for i in range(self.count):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                port = self.base_port + i if self.base_port else 0
+                try:
+                    sock.bind((self.host, port))
+                except OSError as exc:
+                    sock.close()
+                    raise OSError(exc.errno, f"cannot bind udp://{self.host}:{port} for {self.body_names[i]}: "
+                                             f"{exc.strerror}; is another virtual swarm running? "
+                                             f"Choose another --base-port") from exc
+                sock.setblocking(False)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                cf = VirtualCrazyflie(i, self.body_names[i], sock, self.physics, self.estimator,
+                                      self._faults[i], seed=self._seed * 1000 + i,
+                                      protocol_version=self._protocol_version,
+                                      require_arming=self._require_arming)
+                self.crazyflies.append(cf)
+                self._selector.register(sock, selectors.EVENT_READ, cf)
+        except BaseException:
+            self._close_sockets()
+            raise
+        self._thread = threading.Thread(target=self._run, name="virtual-swarm", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        if self._thread is None:
+            return
+        self._stopping.set()
+        self._wake()
+        self._thread.join(timeout=5.0)
+        self._thread = None
+        self._close_sockets()
+
+    def __enter__(self) -> "VirtualSwarm":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _close_sockets(self) -> None:
+        for cf in self.crazyflies:
+            cf.sock.close()
+        for sock in (self._wake_r, self._wake_w):
+            if sock is not None:
+                sock.close()
+        if self._selector is not None:
+            self._selector.close()
+
+    def _wake(self) -> None:
+        try:
+            self._wake_w.send(b"\0")
+        except OSError:
+            pass
+
+    @property
+    def uris(self) -> list[str]:
+        return [cf.uri for cf in self.crazyflies]
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def set_faults(self, faults: FaultConfig, index: int | None = None) -> None:
+        """Faults for one Crazyflie, or for all when index is None."""
+        for cf in self.crazyflies if index is None else [self.crazyflies[index]]:
+            cf.set_faults(faults)
+        self._wake()
+
+    # the loop -------------------------------------------------------------------------
+    def _run(self) -> None:
+        clock = time.monotonic
+        next_step = clock()
+        while not self._stopping.is_set():
+            now = clock()
+            deadline = next_step
+            for cf in self.crazyflies:
+                deadline = min(deadline, cf.next_deadline())
+            for key, _ in self._selector.select(max(0.0, deadline - now)):
+                if key.data is None:
+                    self._drain_wake()
+                    continue
+                self._guarded(key.data.on_readable, clock())
+            now = clock()
+            for cf in self.crazyflies:
+                self._guarded(cf.service, now)
+            if now >= next_step:
+                steps = 0
+                while now >= next_step and steps < MAX_CATCH_UP_STEPS:
+                    self._guarded(self._step, next_step)
+                    next_step += self._dt
+                    steps += 1
+                if now >= next_step:
+                    self.physics_overruns += 1
+                    next_step = now + self._dt
+
+    def _guarded(self, function, now: float) -> None:
+        """One vehicle's bug must not stop the loop that serves all of them."""
+        try:
+            function(now)
+        except Exception:  # noqa: BLE001 - logged, counted, and the loop goes on
+            self.loop_errors += 1
+            logger.exception("virtual swarm: error in %s", getattr(function, "__qualname__", function))
+
+    def _drain_wake(self) -> None:
+        try:
+            while self._wake_r.recv(512):
+                pass
+        except (BlockingIOError, InterruptedError):
+            pass
+
+    def _step(self, t: float) -> None:
+        dt = self._dt
+        for cf in self.crazyflies:
+            cf.control_step(t)
+        est = self.estimator
+        est_yaw = (self.physics.yaw_deg + est.yaw_bias_deg + 180.0) % 360.0 - 180.0
+        self.physics.step(est.position, est.velocity, est_yaw, dt)
+        est.predict(self.physics.acceleration, self.physics.on_ground & ~self.physics.targets.motors_on, dt)
+        for cf in self.crazyflies:
+            cf.after_step(t)
+        if self._truth_board is not None:
+            self._publish_truth()
+
+    def _publish_truth(self) -> None:
+        quats = self.physics.quaternions()
+        positions = self.physics.position
+        self._truth_board.write({
+            name: BodyPose(tuple(float(v) for v in positions[i]), tuple(float(v) for v in quats[i]), True)
+            for i, name in enumerate(self.body_names)
+        })
+
+    def wait_until(self, predicate, timeout_s: float) -> bool:
+        """Poll `predicate()` until true or timeout (for tests and scripts)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.01)
+        return predicate()
+
+
+__all__ = ["VirtualSwarm", "default_start_positions"]
