@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import collections
 import math
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,9 +83,15 @@ class Tracker:
         self._state = {agent: _Body() for agent in agents}
         self._receipts: collections.deque[int] = collections.deque(maxlen=self.limits.health_window)
         self.frames = 0
+        # The mocap thread updates while the control loop reads.
+        self._lock = threading.Lock()
 
     def update(self, frame: MocapFrame) -> list[str]:
         """Take one frame; returns the agents that got a valid pose from it."""
+        with self._lock:
+            return self._update(frame)
+
+    def _update(self, frame: MocapFrame) -> list[str]:
         self.frames += 1
         self._receipts.append(frame.t_ns)
         updated = []
@@ -138,7 +145,17 @@ class Tracker:
             return None
         return tuple(v / norm for v in q)
 
+    def latest_pose(self, agent: str) -> tuple[tuple[float, float, float], tuple[float, float, float, float] | None]:
+        """The last valid position and trusted quaternion (or None) of an agent that has one."""
+        with self._lock:
+            state = self._state[agent]
+            return (float(state.position[0]), float(state.position[1]), float(state.position[2])), state.quaternion
+
     def track(self, agent: str, now_ns: int) -> AgentTrack:
+        with self._lock:
+            return self._track(agent, now_ns)
+
+    def _track(self, agent: str, now_ns: int) -> AgentTrack:
         state = self._state[agent]
         age_ms = None if state.t_ns is None else (now_ns - state.t_ns) / 1e6
         return AgentTrack(
@@ -155,10 +172,12 @@ class Tracker:
         )
 
     def tracks(self, now_ns: int) -> dict[str, AgentTrack]:
-        return {agent: self.track(agent, now_ns) for agent in self.agents}
+        with self._lock:
+            return {agent: self._track(agent, now_ns) for agent in self.agents}
 
     def health(self, now_ns: int) -> MocapHealth:
-        receipts = np.array(self._receipts, dtype=np.int64)
+        with self._lock:
+            receipts = np.array(self._receipts, dtype=np.int64)
         last_age = None if not len(receipts) else (now_ns - int(receipts[-1])) / 1e6
         if len(receipts) < 3:
             return MocapHealth(self.frames, 0.0, math.nan, math.nan, math.nan, last_age)

@@ -1,0 +1,140 @@
+"""Mocap poses to every Crazyflie's onboard estimator, at every mocap frame.
+
+Each agent that the frame gave a valid pose (tracked by the mocap, not an outlier: the tracker
+decides) gets it through `VehicleLink.send_pose`: extpose with the orientation, or extpos where
+orientation is not trusted (configured off, or a quaternion that is not a unit quaternion). An agent
+the frame did not give a valid pose gets nothing: an estimator fed stale poses believes it knows
+where it is, one fed nothing knows it does not (its variance grows and the safety layer lands it).
+
+`MocapForwardingThread` is the mocap worker of the ground station: it waits on the source, feeds the
+tracker, forwards, and hands frames and events to callbacks (the recorder), so that forwarding runs
+at the mocap's rate whatever the control loop's rate.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Mapping
+
+from cfswarm.deploy.radio.base import LinkError, VehicleLink
+from cfswarm.mocap.frame import MocapFrame
+from cfswarm.mocap.source import MocapEvent, MocapSource
+from cfswarm.mocap.tracker import Tracker
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ForwardingConfig:
+    enabled: bool = True
+    # extpose (position + orientation) where True; extpos (position only) for agents listed as False,
+    # e.g. a marker layout whose orientation the mocap confuses.
+    send_orientation: bool = True
+    orientation_per_agent: Mapping[str, bool] = field(default_factory=dict)
+
+    def orientation_for(self, agent: str) -> bool:
+        return self.orientation_per_agent.get(agent, self.send_orientation)
+
+
+@dataclass
+class ForwardingStats:
+    frames: int = 0
+    sent: dict[str, int] = field(default_factory=dict)
+    withheld: dict[str, int] = field(default_factory=dict)  # frames in which the agent had no valid pose
+    link_errors: dict[str, int] = field(default_factory=dict)
+
+
+class PoseForwarder:
+    """Sends each frame's valid poses to the agents' links; `links` maps agent name -> link."""
+
+    def __init__(self, links: Mapping[str, VehicleLink], tracker: Tracker, config: ForwardingConfig | None = None):
+        unknown = set(links) - set(tracker.agents)
+        if unknown:
+            raise ValueError(f"links given for agents {sorted(unknown)} that the tracker does not track")
+        self.links = dict(links)
+        self.tracker = tracker
+        self.config = config or ForwardingConfig()
+        self.stats = ForwardingStats(sent=dict.fromkeys(links, 0), withheld=dict.fromkeys(links, 0),
+                                     link_errors=dict.fromkeys(links, 0))
+
+    def forward(self, updated_agents: Iterable[str]) -> None:
+        """`updated_agents`: what `Tracker.update` returned for this frame."""
+        self.stats.frames += 1
+        fresh = set(updated_agents)
+        for agent, link in self.links.items():
+            if agent not in fresh or not self.config.enabled:
+                self.stats.withheld[agent] += 1
+                continue
+            position, quaternion = self.tracker.latest_pose(agent)
+            if not self.config.orientation_for(agent):
+                quaternion = None
+            try:
+                link.send_pose(position, quaternion)
+            except LinkError as error:  # one dead link must not starve the others of poses
+                self.stats.link_errors[agent] += 1
+                if self.stats.link_errors[agent] == 1:
+                    logger.warning("pose forwarding to %s failed: %s", agent, error)
+                continue
+            self.stats.sent[agent] += 1
+
+
+class MocapForwardingThread:
+    """source -> tracker -> forwarder at every frame, in a thread of its own."""
+
+    def __init__(self, source: MocapSource, tracker: Tracker, forwarder: PoseForwarder,
+                 on_frame: Callable[[MocapFrame], None] | None = None,
+                 on_event: Callable[[MocapEvent], None] | None = None, wait_s: float = 0.01):
+        self.source = source
+        self.tracker = tracker
+        self.forwarder = forwarder
+        self.on_frame = on_frame
+        self.on_event = on_event
+        self.wait_s = wait_s
+        self.events: list[MocapEvent] = []
+        self.callback_errors = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> "MocapForwardingThread":
+        self.source.start()
+        self._thread = threading.Thread(target=self._run, name="mocap-forwarding", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+            self._thread = None
+
+    def __enter__(self) -> "MocapForwardingThread":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            frame = self.source.wait(self.wait_s)
+            if frame is not None:
+                self.forwarder.forward(self.tracker.update(frame))
+                self._call(self.on_frame, frame)
+            for event in self.source.events():
+                self.events.append(event)
+                self._call(self.on_event, event)
+
+    def _call(self, callback, value) -> None:
+        if callback is None:
+            return
+        try:
+            callback(value)
+        except Exception:  # noqa: BLE001 - a failing logger must not stop pose forwarding
+            self.callback_errors += 1
+            logger.exception("mocap callback failed")
+
