@@ -28,6 +28,8 @@ class Telemetry:
     flying: bool | None = None
     locked: bool | None = None
     link_latency_ms: float | None = None
+    flight_mode: str | None = None  # autopilot mode name (MAVLink: "OFFBOARD", "LOITER", "GUIDED", ...)
+    power_state: int | None = None  # Crazyflie pm.state: 0 battery, 1 charging, 2 charged, 3 low power, 4 shut down
 
 
 class LinkError(RuntimeError):

@@ -1,0 +1,456 @@
+"""The cflib backend of VehicleLink: real Crazyflies over radio://, virtual ones over udp://.
+
+`CflibSwarm` connects many Crazyflies in parallel without a thread of its own per vehicle: it calls
+`Crazyflie.open_link()` on every one (which only sends the first request) and then waits on the
+callbacks cflib fires from each link's own receive thread, against one deadline. (cflib's `Swarm`
+opens each link from a thread of its own through the blocking `SyncCrazyflie`, which waits for ever
+when a Crazyflie never answers.) TOCs are cached by CRC in a directory shared by all links, as
+cflib's `CachedCfFactory` does, so a second connection skips the TOC download.
+
+Every multi-vehicle step (connect, estimator reset, arming) is split into "begin" on every link and
+"wait" against a shared deadline (see cflib_pending), so a swarm takes as long as its slowest member.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import cflib.crtp
+from cflib.crazyflie import Crazyflie
+from cflib.crazyflie.param import PersistentParamState
+
+from cfswarm.deploy.radio.base import LinkError, Quaternion, Telemetry, Vector3
+from cfswarm.deploy.radio.cflib_connection import Stage, explain_failure, explain_timeout
+from cfswarm.deploy.radio.cflib_estimator import ConvergenceCriterion, VarianceWatch
+from cfswarm.deploy.radio.cflib_logging import LogStream, SampleCallback
+from cfswarm.deploy.radio.cflib_pending import Pending, wait_all
+from cfswarm.deploy.radio.cflib_telemetry import ARMED_BIT, TelemetryLog, supervisor_bit
+from cfswarm.deploy.radio.cflib_trajectory import TrajectoryPiece, begin_upload
+
+KALMAN_ESTIMATOR = 2  # stabilizer.estimator: 0 auto, 1 complementary, 2 Kalman, 3 UKF
+RESET_HOLD_S = 0.1  # kalman.resetEstimation stays 1 this long, as cflib's reset_estimator does
+
+
+def default_toc_cache_dir() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cfswarm" / "cflib-toc"
+
+
+@dataclass(frozen=True)
+class CflibLinkConfig:
+    toc_cache_dir: Path | None = field(default_factory=default_toc_cache_dir)  # None: download TOCs every time
+    pose_log_period_ms: int = 10  # stateEstimate.{x,y,z,vx,vy,vz}: 100 Hz
+    status_log_period_ms: int = 100  # battery and supervisor state: 10 Hz
+    estimator: int | None = KALMAN_ESTIMATOR  # set on connect; None leaves the Crazyflie's choice
+    convergence: ConvergenceCriterion = ConvergenceCriterion()
+
+
+def _init_cflib_drivers() -> None:
+    # init_drivers() appends to cflib's driver list on every call, so call it once per process.
+    if not cflib.crtp.CLASSES:
+        cflib.crtp.init_drivers()
+
+
+class CflibLink:
+    """One Crazyflie through cflib. Sends are fire-and-forget; methods that wait say so and take a timeout."""
+
+    def __init__(self, name: str, uri: str, config: CflibLinkConfig | None = None):
+        _init_cflib_drivers()
+        self.name = name
+        self.uri = uri
+        self.config = config or CflibLinkConfig()
+        self._cf: Crazyflie | None = None
+        self._stage = Stage.REQUESTED
+        self._connection: Pending | None = None
+        self._telemetry: TelemetryLog | None = None
+        self._lost_reason: str | None = None
+        self._low_level_streaming = False  # a setpoint was streamed since the last high-level command
+
+    # ----- connection -------------------------------------------------------------------------
+
+    @property
+    def crazyflie(self) -> Crazyflie:
+        """The underlying cflib Crazyflie, for what this class does not wrap."""
+        if self._cf is None or self._stage < Stage.CONNECTED:
+            raise LinkError(f"{self.name} ({self.uri}) is not connected; call connect() first.")
+        return self._cf
+
+    @property
+    def stage(self) -> Stage:
+        return self._stage
+
+    @property
+    def is_open(self) -> bool:
+        """open_link() was called and close() was not (whether or not the connection finished)."""
+        return self._cf is not None
+
+    @property
+    def is_connected(self) -> bool:
+        return self._stage >= Stage.READY and self._lost_reason is None
+
+    @property
+    def lost_reason(self) -> str | None:
+        """Why an established link went down (cflib's connection_lost), or None."""
+        return self._lost_reason
+
+    def begin_connect(self, timeout_s: float) -> Pending:
+        """Starts cflib's connection sequence; the Pending finishes at `fully_connected`."""
+        if self._cf is not None:
+            raise LinkError(f"{self.name}: connect() called twice; close() the link first.")
+        cache = str(self.config.toc_cache_dir) if self.config.toc_cache_dir is not None else None
+        self._cf = Crazyflie(rw_cache=cache)
+        self._stage = Stage.REQUESTED
+        self._lost_reason = None
+        self._connection = Pending(
+            f"{self.name} ({self.uri})", "connection", lambda: explain_timeout(self.uri, self._stage, timeout_s)
+        )
+        self._cf.link_established.add_callback(lambda _uri: self._reach(Stage.LINK_ESTABLISHED))
+        self._cf.connected.add_callback(lambda _uri: self._reach(Stage.CONNECTED))
+        self._cf.fully_connected.add_callback(self._fully_connected)
+        self._cf.connection_failed.add_callback(self._failed)
+        self._cf.connection_lost.add_callback(self._lost)
+        self._cf.open_link(self.uri)
+        return self._connection
+
+    def begin_setup(self) -> list[Pending]:
+        """After `fully_connected`: starts the telemetry log blocks and sets the estimator."""
+        cf = self._cf_connected()
+        self._telemetry = TelemetryLog(self.name, self.config.pose_log_period_ms, self.config.status_log_period_ms,
+                                       on_revive=self._apply_settings)
+        pendings = self._telemetry.start(cf)
+        return pendings + self._apply_settings()
+
+    def _apply_settings(self) -> list[Pending]:
+        """The parameters the backend sets on connect, and again after the Crazyflie lost them (a reboot)."""
+        if self.config.estimator is None:
+            return []
+        return [self.begin_param_write("stabilizer.estimator", self.config.estimator)]
+
+    def finish_setup(self) -> None:
+        self._stage = Stage.READY
+
+    def connect(self, timeout_s: float = 10.0) -> None:
+        """Blocks until connected, every parameter read, telemetry flowing; raises LinkError naming the fix."""
+        _connect([self], timeout_s)
+
+    def close(self) -> None:
+        """Closes the link (cflib sends a zero setpoint first: motors off). Takes up to about 1 s."""
+        cf, self._cf = self._cf, None
+        if cf is not None:
+            cf.close_link()
+        self._stage = Stage.REQUESTED
+        self._telemetry = None
+
+    def _reach(self, stage: Stage) -> None:
+        self._stage = max(self._stage, stage)
+
+    def _fully_connected(self, _uri: str) -> None:
+        self._reach(Stage.FULLY_CONNECTED)
+        if self._connection is not None:
+            self._connection.finish()
+
+    def _failed(self, _uri: str, message: str) -> None:
+        if self._connection is not None:
+            self._connection.fail(explain_failure(self.uri, message))
+
+    def _lost(self, _uri: str, message: str) -> None:
+        self._lost_reason = explain_failure(self.uri, message)
+        if self._connection is not None:
+            self._connection.fail(self._lost_reason)
+
+    def _cf_connected(self) -> Crazyflie:
+        if self._cf is None or self._stage < Stage.FULLY_CONNECTED:
+            raise LinkError(f"{self.name} ({self.uri}) is not connected; call connect() first.")
+        return self._cf
+
+    # ----- parameters -------------------------------------------------------------------------
+
+    def param_value(self, name: str) -> str:
+        """The value read at connection (or since updated by a write or the Crazyflie), as cflib's string."""
+        group, _, short = name.partition(".")
+        try:
+            return self._cf_connected().param.values[group][short]
+        except KeyError:
+            raise LinkError(f"{self.name}: parameter {name!r} is not in the Crazyflie's parameter TOC.") from None
+
+    def param_names(self) -> list[str]:
+        toc = self._cf_connected().param.toc.toc
+        return sorted(f"{group}.{name}" for group in toc for name in toc[group])
+
+    def log_variable_names(self) -> list[str]:
+        toc = self._cf_connected().log.toc.toc
+        return sorted(f"{group}.{name}" for group in toc for name in toc[group])
+
+    def begin_param_write(self, name: str, value: float) -> Pending:
+        """Writes a parameter; the Pending finishes when the Crazyflie echoes the new value."""
+        cf = self._cf_connected()
+        pending = self._param_update_pending(cf, name, f"writing parameter {name} = {value}", expected=value)
+        try:
+            cf.param.set_value(name, value)
+        except KeyError:
+            raise LinkError(f"{self.name}: parameter {name!r} is not in the Crazyflie's parameter TOC; check the "
+                            f"name (group.name) and the firmware build.") from None
+        except AttributeError:
+            raise LinkError(f"{self.name}: parameter {name!r} is read-only on the Crazyflie.") from None
+        return pending
+
+    def set_param(self, name: str, value: float, timeout_s: float = 2.0) -> None:
+        """Writes a parameter and blocks until the Crazyflie confirms it."""
+        self.begin_param_write(name, value).wait(time.monotonic() + timeout_s)
+
+    def read_param(self, name: str, timeout_s: float = 2.0) -> str:
+        """Reads a parameter from the Crazyflie now (not from the connection-time cache); blocks."""
+        cf = self._cf_connected()
+        self.param_value(name)  # raises LinkError for an unknown name
+        pending = self._param_update_pending(cf, name, f"reading parameter {name}", expected=None)
+        cf.param.request_param_update(name)
+        pending.wait(time.monotonic() + timeout_s)
+        return self.param_value(name)
+
+    def store_persistent(self, name: str, timeout_s: float = 2.0) -> None:
+        """Stores the parameter's current value in the Crazyflie's flash; blocks."""
+        cf = self._cf_connected()
+        pending = Pending(self.name, f"storing persistent parameter {name}", "No answer: check the link.")
+        cf.param.persistent_store(name, lambda _n, ok: pending.finish() if ok else pending.fail(
+            f"the Crazyflie refused to store {name}: is it a persistent parameter?"))
+        pending.wait(time.monotonic() + timeout_s)
+
+    def clear_persistent(self, name: str, timeout_s: float = 2.0) -> None:
+        cf = self._cf_connected()
+        pending = Pending(self.name, f"clearing persistent parameter {name}", "No answer: check the link.")
+        cf.param.persistent_clear(name, lambda _n, ok: pending.finish() if ok else pending.fail(
+            f"the Crazyflie refused to clear {name}: is it a persistent parameter?"))
+        pending.wait(time.monotonic() + timeout_s)
+
+    def persistent_state(self, name: str, timeout_s: float = 2.0) -> PersistentParamState:
+        """(is_stored, default_value, stored_value) of a persistent parameter; blocks."""
+        cf = self._cf_connected()
+        pending = Pending(self.name, f"reading the persistent state of {name}", "No answer: check the link.")
+        result: list[PersistentParamState] = []
+
+        def answered(_name: str, state: PersistentParamState | None) -> None:
+            if state is None:
+                pending.fail(f"{name} is not a persistent parameter")
+            else:
+                result.append(state)
+                pending.finish()
+
+        try:
+            cf.param.persistent_get_state(name, answered)
+        except AttributeError:
+            raise LinkError(f"{self.name}: parameter {name!r} is not persistent on this Crazyflie.") from None
+        pending.wait(time.monotonic() + timeout_s)
+        return result[0]
+
+    def _param_update_pending(self, cf: Crazyflie, name: str, what: str, expected: float | None) -> Pending:
+        group, _, short = name.partition(".")
+        pending = Pending(self.name, what, "The Crazyflie did not answer: check the link (a lost reply over UDP "
+                                           "is never resent, so a stalled parameter queue needs a reconnect).")
+
+        def updated(_name: str, value: str) -> None:
+            if expected is None or abs(float(value) - float(expected)) <= 1e-6 * max(1.0, abs(float(expected))):
+                cf.param.remove_update_callback(group, short, updated)
+                pending.finish()
+
+        cf.param.add_update_callback(group, short, updated)
+        return pending
+
+    # ----- logging and telemetry --------------------------------------------------------------
+
+    def stream_log(self, name: str, variables: Sequence[str], period_ms: int, on_sample: SampleCallback) -> LogStream:
+        """Starts an extra log block; `on_sample(cf_ms, values)` runs on cflib's receive thread."""
+        return LogStream(self.name, name, variables, period_ms, on_sample).start(self._cf_connected())
+
+    def telemetry(self) -> Telemetry:
+        if self._telemetry is None:
+            return Telemetry(t_ns=0, connected=False)
+        return self._telemetry.snapshot(self.is_connected)
+
+    @property
+    def telemetry_log(self) -> TelemetryLog:
+        if self._telemetry is None:
+            raise LinkError(f"{self.name} ({self.uri}) is not connected; call connect() first.")
+        return self._telemetry
+
+    # ----- estimator and arming ---------------------------------------------------------------
+
+    def begin_estimator_reset(self) -> Pending:
+        """First half of a reset: kalman.resetEstimation = 1 (finishes on the echo)."""
+        return self.begin_param_write("kalman.resetEstimation", 1)
+
+    def begin_estimator_release(self) -> tuple[Pending, VarianceWatch]:
+        """Second half: kalman.resetEstimation = 0, and a watch that finishes when the variances settle."""
+        release = self.begin_param_write("kalman.resetEstimation", 0)
+        watch = VarianceWatch(self.name, self.config.convergence)
+        watch.start(self._cf_connected())
+        return release, watch
+
+    def reset_estimator(self, timeout_s: float = 10.0) -> None:
+        """Resets the Kalman estimator and blocks until its variances settle (needs external poses)."""
+        _reset_estimators([self], timeout_s)
+
+    def begin_arm(self) -> Pending:
+        """Asks the supervisor to arm; finishes when supervisor.info shows the armed bit."""
+        self._cf_connected().supervisor.send_arming_request(True)
+        return self.telemetry_log.wait_for_supervisor(
+            "arming", "The supervisor did not arm: check the battery, that the Crazyflie is level and not "
+                      "locked (a locked Crazyflie needs a reboot).",
+            lambda bits: supervisor_bit(bits, ARMED_BIT))
+
+    def arm(self, timeout_s: float = 3.0) -> None:
+        self.begin_arm().wait(time.monotonic() + timeout_s)
+
+    def disarm(self) -> None:
+        self._cf_connected().supervisor.send_arming_request(False)
+
+    def recover_from_crash(self) -> None:
+        self._cf_connected().supervisor.send_crash_recovery_request()
+
+    # ----- streaming and commands (fire-and-forget) -------------------------------------------
+
+    def send_pose(self, position: Vector3, quaternion: Quaternion | None) -> None:
+        cf = self._cf_connected()
+        if quaternion is None:
+            cf.extpos.send_extpos(*position)
+        else:
+            cf.extpos.send_extpose(*position, *quaternion)
+
+    def send_velocity(self, velocity: Vector3, yaw_rate_deg_s: float = 0.0) -> None:
+        self._low_level_streaming = True
+        self._cf_connected().commander.send_velocity_world_setpoint(*velocity, yaw_rate_deg_s)
+
+    def send_position(self, position: Vector3, yaw_deg: float = 0.0) -> None:
+        self._low_level_streaming = True
+        self._cf_connected().commander.send_position_setpoint(*position, yaw_deg)
+
+    def takeoff(self, height_m: float, duration_s: float) -> None:
+        self._high_level().takeoff(height_m, duration_s)
+
+    def land(self, duration_s: float, height_m: float = 0.0) -> None:
+        self._high_level().land(height_m, duration_s)
+
+    def go_to(self, position: Vector3, duration_s: float, yaw_rad: float = 0.0, relative: bool = False) -> None:
+        self._high_level().go_to(*position, yaw_rad, duration_s, relative=relative)
+
+    def upload_trajectory(self, pieces: Sequence[TrajectoryPiece], trajectory_id: int = 1, offset: int = 0,
+                          timeout_s: float = 5.0) -> None:
+        """Writes the pieces to the trajectory memory and defines them as `trajectory_id`; blocks."""
+        cf = self._cf_connected()
+        begin_upload(self.name, cf, pieces, offset).wait(time.monotonic() + timeout_s)
+        cf.high_level_commander.define_trajectory(trajectory_id, offset, len(pieces))
+
+    def start_trajectory(self, trajectory_id: int = 1, time_scale: float = 1.0, relative: bool = False) -> None:
+        self._high_level().start_trajectory(trajectory_id, time_scale, relative_position=relative)
+
+    def stop(self) -> None:
+        cf = self._cf_connected()
+        cf.high_level_commander.stop()
+        cf.commander.send_stop_setpoint()
+        self._low_level_streaming = True  # the stop setpoint holds CRTP priority until released
+
+    def emergency_stop(self) -> None:
+        self._cf_connected().supervisor.send_emergency_stop()
+
+    def keep_alive(self) -> None:
+        self._cf_connected().supervisor.send_emergency_stop_watchdog()
+
+    def _high_level(self):
+        cf = self._cf_connected()
+        if self._low_level_streaming:
+            # Streamed setpoints hold the commander at CRTP priority; release it so the planner's commands count.
+            cf.commander.send_notify_setpoint_stop()
+            self._low_level_streaming = False
+        return cf.high_level_commander
+
+
+def _connect(links: Sequence[CflibLink], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    try:
+        wait_all([link.begin_connect(timeout_s) for link in links], deadline)
+        setups = [pending for link in links for pending in link.begin_setup()]
+        wait_all(setups, deadline)
+    except LinkError:
+        _close(links)
+        raise
+    for link in links:
+        link.finish_setup()
+
+
+def _reset_estimators(links: Sequence[CflibLink], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    wait_all([link.begin_estimator_reset() for link in links], deadline)
+    time.sleep(RESET_HOLD_S)
+    releases, watches = zip(*(link.begin_estimator_release() for link in links))
+    try:
+        wait_all([*releases, *(watch.converged for watch in watches)], deadline)
+    finally:
+        for watch in watches:
+            watch.stop()
+
+
+def _close(links: Sequence[CflibLink]) -> None:
+    # cflib's close_link() joins two threads that poll with 1 s timeouts; closing links side by side
+    # keeps a swarm's shutdown at about one second instead of one second per vehicle.
+    open_links = [link for link in links if link.is_open]
+    if len(open_links) <= 1:
+        for link in open_links:
+            link.close()
+        return
+    with ThreadPoolExecutor(max_workers=min(16, len(open_links)), thread_name_prefix="cflib-close") as pool:
+        list(pool.map(CflibLink.close, open_links))
+
+
+class CflibSwarm:
+    """Many Crazyflies through cflib, connected in parallel; a context manager that closes them all."""
+
+    def __init__(self, uris: Sequence[str], names: Sequence[str] | None = None,
+                 config: CflibLinkConfig | None = None):
+        names = list(names) if names is not None else [f"cf{i}" for i in range(len(uris))]
+        if len(names) != len(uris):
+            raise ValueError(f"{len(uris)} URIs but {len(names)} names")
+        if len(set(uris)) != len(uris):
+            raise ValueError(f"the same URI is listed twice in {list(uris)}")
+        self.links: list[CflibLink] = [CflibLink(name, uri, config) for name, uri in zip(names, uris)]
+
+    def connect_all(self, timeout_s: float = 10.0) -> None:
+        """Connects every link in parallel; raises one LinkError naming every vehicle that failed, and closes all."""
+        _connect(self.links, timeout_s)
+
+    def close_all(self) -> None:
+        _close(self.links)
+
+    def reset_estimators(self, timeout_s: float = 10.0) -> None:
+        _reset_estimators(self.links, timeout_s)
+
+    def arm_all(self, timeout_s: float = 3.0) -> None:
+        wait_all([link.begin_arm() for link in self.links], time.monotonic() + timeout_s)
+
+    def keep_alive_all(self) -> None:
+        for link in self.links:
+            link.keep_alive()
+
+    def emergency_stop_all(self) -> None:
+        for link in self.links:
+            link.emergency_stop()
+
+    def telemetry(self) -> list[Telemetry]:
+        return [link.telemetry() for link in self.links]
+
+    def __len__(self) -> int:
+        return len(self.links)
+
+    def __iter__(self) -> Iterator[CflibLink]:
+        return iter(self.links)
+
+    def __getitem__(self, index: int) -> CflibLink:
+        return self.links[index]
+
+    def __enter__(self) -> "CflibSwarm":
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close_all()
