@@ -42,11 +42,14 @@ Public API (arrays may carry any leading batch dims "..."; N agents, E basis fun
             .encode() -> bytes;  GPStateMessage.decode(bytes);  MessageError.reason in REJECT_REASONS
   transport: Transport (ABC: publish(message), receive(senders) -> [bytes]);
             InProcessBus(); InProcessTransport(bus, agent_id)
+  evaluation: map_rmse(estimate, reference) -> float; peak_locations(image (H, W), grid, count,
+            exclusion=0.3) -> (count, 2); matched_distances(a (P, 2), b (Q, 2)) -> (min(P, Q),)
   exact:    ExactGP(kernel, noise_var, points (n, 2), y (n,)).predict(points) -> mean, std
   sensor:   VirtualSensor(field, agent_ids, noise_std=0.1, seed=0).measure(positions (..., N, 2)) -> (..., N)
 """
 
 from .basis import KLBasis, SEKernel, kl_basis
+from .evaluation import map_rmse, matched_distances, peak_locations
 from .exact import ExactGP
 from .field import ConstantVelocity, GaussianIntensity, SignalField, StaticTargets, TargetMotion, Waypoints
 from .gp import GPConfig, GPSums, GridProjector, Posterior, accumulate, grid_projector, mix, posterior, predict_points
@@ -87,6 +90,9 @@ __all__ = [
     "grid_projector",
     "consensus_weights",
     "kl_basis",
+    "map_rmse",
+    "matched_distances",
+    "peak_locations",
     "max_degree_weights",
     "metropolis_weights",
     "mix",
