@@ -438,6 +438,10 @@ def _cross_checks(cfg: FlightConfig, problems: list[str]) -> None:
             if not ws.contains(item.position_m):
                 problems.append(f"mission.{kind}[{k}].position_m = {list(item.position_m)}: outside the workspace; "
                                 f"expected {box}")
+    motions = {t.motion for t in cfg.mission.targets}
+    if {"linear", "circle"} <= motions:
+        problems.append("mission.targets: 'linear' and 'circle' motions cannot be mixed in one mission; "
+                        "make the linear targets circle (or stay static), or the circling ones linear")
     if any(safety.geofence_min_m[k] >= safety.geofence_max_m[k] for k in range(3)):
         problems.append(f"safety.geofence_min_m = {list(safety.geofence_min_m)}: must be below geofence_max_m = "
                         f"{list(safety.geofence_max_m)} on every axis")

@@ -1,0 +1,55 @@
+"""`cfswarm dry-run [CONFIG]`: fly a mission on a virtual swarm through the whole stack, on loopback."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "dry-run"
+HELP = ("fly a mission on virtual Crazyflies (real cflib over udp://) tracked by a NatNet emulator (real "
+        "libmotioncapture client), in real time; with no CONFIG the paper's A3T3O2; writes logs/<time>.mcap")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", nargs="?", help="flight configuration (TOML); default: the embedded A3T3O2")
+    parser.add_argument("--log", help="flight log path (default: <logging.folder>/<UTC time>.mcap)")
+    parser.add_argument("--duration", type=float, help="mission duration in seconds (overrides mission.duration_s)")
+    parser.add_argument("--no-view", action="store_true", help="no live table (it is also off without a terminal)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from cfswarm.deploy.commands._flight import print_summary
+    from cfswarm.deploy.config import ConfigError, default_dry_run_config_path, load_config
+    from cfswarm.deploy.radio.base import LinkError
+    from cfswarm.deploy.radio.factory import VehicleSwarm
+    from cfswarm.deploy.station.runner import fly, mocap_source
+    from cfswarm.deploy.station.virtual_lab import VirtualLab
+    from cfswarm.mocap.source import MocapError
+
+    path = Path(args.config) if args.config else default_dry_run_config_path()
+    try:
+        cfg = load_config(path)
+        if args.duration is not None:
+            cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, duration_s=args.duration))
+    except ConfigError as error:
+        print(error, file=sys.stderr)
+        return 2
+    print(f"dry-run of {path} ({cfg.name}): {len(cfg.vehicles)} virtual Crazyflies, "
+          f"{len(cfg.mission.targets)} targets, {len(cfg.mission.obstacles)} obstacles, "
+          f"{cfg.policy_steps} policy steps of {cfg.workspace.policy_step_s:g} s, policy {cfg.mission.policy}")
+    try:
+        with VirtualLab(cfg) as lab:
+            source = mocap_source(lab.cfg)
+            try:
+                with VehicleSwarm(lab.cfg.vehicles) as swarm:
+                    summary = fly(lab.cfg, swarm, source, "dry-run", Path(args.log) if args.log else None,
+                                  config_text=path.read_text(), show_view=not args.no_view and sys.stdout.isatty())
+            finally:
+                source.close()
+    except (LinkError, MocapError, OSError, RuntimeError) as error:
+        print(f"dry-run failed: {error}", file=sys.stderr)
+        return 1
+    return print_summary(summary)

@@ -1,0 +1,68 @@
+"""Vehicle links from the flight configuration, whatever backend each vehicle flies.
+
+Backends are imported only when a vehicle needs them (cflib for "crazyflie", pymavlink for "mavlink").
+Vehicles of one backend connect together through that backend's swarm (which connects in parallel);
+a mixed swarm connects each group in turn and keeps the links in the configuration's order.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from cfswarm.deploy.config import VehicleConfig
+from cfswarm.deploy.radio.base import LinkError, VehicleLink
+
+
+def _cflib_group(vehicles: Sequence[VehicleConfig], toc_cache_dir):
+    from cfswarm.deploy.radio.cflib_link import CflibLinkConfig, CflibSwarm
+
+    config = CflibLinkConfig() if toc_cache_dir is None else CflibLinkConfig(toc_cache_dir=toc_cache_dir)
+    return CflibSwarm([v.uri for v in vehicles], names=[v.name for v in vehicles], config=config)
+
+
+def _mavlink_group(vehicles: Sequence[VehicleConfig], _toc_cache_dir):
+    from cfswarm.deploy.radio.mavlink_link import MavlinkLink, MavlinkSwarm, load_signing_key
+
+    return MavlinkSwarm([
+        MavlinkLink(v.name, v.uri, v.mavlink_system_id,
+                    signing_key=load_signing_key(v.signing_key_file) if v.signing_key_file else None)
+        for v in vehicles])
+
+
+_GROUPS = {"crazyflie": _cflib_group, "mavlink": _mavlink_group}
+
+
+class VehicleSwarm:
+    """All the flight's links (SwarmLinks), in the configuration's vehicle order."""
+
+    def __init__(self, vehicles: Sequence[VehicleConfig], toc_cache_dir=None):
+        self.groups = []
+        by_name: dict[str, VehicleLink] = {}
+        for backend, build in _GROUPS.items():
+            members = [v for v in vehicles if v.backend == backend]
+            if members:
+                group = build(members, toc_cache_dir)
+                self.groups.append(group)
+                by_name.update({link.name: link for link in group.links})
+        self.links: list[VehicleLink] = [by_name[v.name] for v in vehicles]
+
+    def connect_all(self, timeout_s: float) -> None:
+        connected = []
+        try:
+            for group in self.groups:
+                group.connect_all(timeout_s)
+                connected.append(group)
+        except LinkError:
+            for group in connected:
+                group.close_all()
+            raise
+
+    def close_all(self) -> None:
+        for group in self.groups:
+            group.close_all()
+
+    def __enter__(self) -> "VehicleSwarm":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close_all()

@@ -1,0 +1,81 @@
+"""The communication-graph and consensus stages: one GP node per agent, talking over a Transport.
+
+The graph links two mission agents closer than d_comm (policy frame) and carries Metropolis weights, so
+every round preserves the network's sums (algorithm.md §4.3). An agent that is not in the mission
+(landing, dropped) has no links: it has left the graph, and the team size N of the others' GP shrinks
+to the agents still in it. Nodes exchange the wire form of their states through their transports,
+whether the neighbours run in this process or elsewhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cfswarm.consensus.gp import GPConfig
+from cfswarm.consensus.graph import comm_graph, metropolis_weights
+from cfswarm.consensus.grid import MapGrid
+from cfswarm.consensus.node import GPNode
+from cfswarm.consensus.transport import InProcessBus, InProcessTransport, Transport
+from cfswarm.deploy.station.sensing import SensorReadings
+
+
+@dataclass(frozen=True)
+class CommGraph:
+    adjacency: np.ndarray  # (N, N) bool, i hears j
+    weights: np.ndarray  # (N, N) Metropolis weights on the links, self weight on the diagonal
+    active: np.ndarray  # (N,) bool: the agents in the graph
+
+
+def build_graph(positions: np.ndarray, active: np.ndarray, d_comm: float) -> CommGraph:
+    """positions (N, 2) policy frame; only `active` agents get links."""
+    adjacency = comm_graph(positions, d_comm, active=active)
+    return CommGraph(adjacency, metropolis_weights(adjacency), active.copy())
+
+
+@dataclass(frozen=True)
+class Beliefs:
+    """Every agent's GP after this step's fusion and consensus."""
+
+    mean: np.ndarray  # (N, H, W) policy-frame maps, unclipped
+    std: np.ndarray  # (N, H, W)
+    samples: np.ndarray  # (N,) own measurements each node has fused
+    matrices: np.ndarray  # (N, E, E) the un-normalised states (what replay compares)
+    vectors: np.ndarray  # (N, E)
+    merged: np.ndarray  # (N,) messages each node merged this step
+
+
+class ConsensusNodes:
+    """The consensus stage: `step(readings, graph, t_ns)` fuses, exchanges, merges and predicts maps."""
+
+    def __init__(self, n_agents: int, noise_var: float, grid: MapGrid, rounds: int = 1,
+                 transports: list[Transport] | None = None):
+        roster = range(n_agents)
+        self.nodes = [GPNode(i, roster, config=GPConfig(noise_var=noise_var)) for i in roster]
+        bus = InProcessBus()
+        self.transports = transports or [InProcessTransport(bus, i) for i in roster]
+        self.grid = grid
+        self.rounds = rounds
+
+    def step(self, readings: SensorReadings, graph: CommGraph, t_ns: int) -> Beliefs:
+        team = max(int(graph.active.sum()), 1)
+        for i, node in enumerate(self.nodes):
+            node.team_size = team
+            if readings.measured[i]:
+                node.fuse(readings.positions[i], readings.values[i])
+        merged = np.zeros(len(self.nodes), dtype=np.int64)
+        for _ in range(self.rounds):
+            for i in np.flatnonzero(graph.active):
+                self.nodes[i].publish(self.transports[i], t_ns)
+            for i in np.flatnonzero(graph.active):
+                neighbours = {int(j): float(graph.weights[i, j]) for j in np.flatnonzero(graph.adjacency[i])}
+                merged[i] += self.nodes[i].receive_and_merge(self.transports[i], neighbours)
+        maps = [node.maps(self.grid) for node in self.nodes]
+        return Beliefs(
+            mean=np.stack([m for m, _ in maps]), std=np.stack([s for _, s in maps]),
+            samples=np.array([int(node.sums.samples) for node in self.nodes]),
+            matrices=np.stack([node.sums.matrix for node in self.nodes]),
+            vectors=np.stack([node.sums.vector for node in self.nodes]),
+            merged=merged,
+        )

@@ -1,0 +1,139 @@
+"""The recorder stage: what one tick writes to the flight log, on the topics of deploy/recording/topics.py.
+
+Replay's inputs: `/mocap/frame` (each frame the tick consumed), `/tracker` (one per tick: its log time is
+the tick's clock, frame or not), `/telemetry` (a vehicle's telemetry whenever it changed), and operator
+requests on `/events` (source "operator"). The pipeline's outputs that replay checks: `/gp/state`,
+`/action`, `/setpoint`. For people and Foxglove: `/sensor`, `/consensus/messages`,
+`/observation/inputs`, GP maps, `/tf`, `/poses`, `/scene` and events. The configuration's
+`logging.record` picks the groups; what replay needs is always written.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cfswarm.deploy.config import FlightConfig
+from cfswarm.deploy.recording import topics
+from cfswarm.deploy.station.inputs import Operator, TickInput
+from cfswarm.mocap.frame import frame_to_dict
+
+if TYPE_CHECKING:
+    from cfswarm.deploy.station.loop import Station, TickOutput
+
+OPERATOR_SOURCE = "operator"
+
+
+def _vec(values) -> list | None:
+    return None if values is None else [float(v) for v in values]
+
+
+def gp_state_dict(beliefs, i: int) -> dict:
+    rows, cols = np.triu_indices(beliefs.matrices.shape[-1])
+    return {"samples": int(beliefs.samples[i]), "matrix_upper": beliefs.matrices[i][rows, cols].tolist(),
+            "vector": beliefs.vectors[i].tolist()}
+
+
+def setpoint_dict(setpoint) -> dict:
+    message = {"mode": setpoint.kind.value}
+    if setpoint.velocity is not None:
+        message["velocity"] = list(setpoint.velocity)
+    if setpoint.height_m is not None:
+        message["height_m"] = setpoint.height_m
+    if setpoint.duration_s is not None:
+        message["duration_s"] = setpoint.duration_s
+    if setpoint.limited_by:
+        message["limited_by"] = list(setpoint.limited_by)
+    return message
+
+
+class StationRecorder:
+    """Turns each tick into log messages for a deploy.recording.Recorder."""
+
+    def __init__(self, recorder, cfg: FlightConfig):
+        self.recorder = recorder
+        self.cfg = cfg
+        self.names = [v.name for v in cfg.vehicles]
+        self._last_telemetry: list = [None] * len(self.names)
+        ws = cfg.workspace
+        self.placement = topics.MapPlacement(ws.centre_m, ws.half_size_m, 0.0)
+        self._next_pose_ns = 0
+
+    def write(self, topic: str, t_ns: int, message) -> None:
+        self.recorder.write(topic, t_ns, message)
+
+    def event(self, t_ns: int, text: str, source: str = "cfswarm",
+              level: topics.EventLevel = topics.EventLevel.INFO) -> None:
+        self.write(topics.EVENTS, t_ns, topics.event_message(t_ns, level, text, source))
+
+    def record(self, inputs: TickInput, output: "TickOutput", station: "Station") -> None:
+        t = output.t_ns
+        cfg = self.cfg
+        if inputs.frame is not None:
+            self.write(topics.MOCAP_FRAME, t, frame_to_dict(inputs.frame))
+        if inputs.operator is not Operator.NONE:
+            self.event(t, inputs.operator.value, OPERATOR_SOURCE, topics.EventLevel.WARNING)
+        self.write(topics.TRACKER, t, {"t_ns": t, "agents": {
+            name: {"valid": track.tracked, "age_ms": track.age_ms, "position": _vec(track.position),
+                   "velocity": _vec(track.velocity), "outliers": track.rejected, "mode": station.modes[i].value,
+                   "verdict": output.verdicts[i].value}
+            for i, (name, track) in enumerate(output.tracks.items())}})
+        for i, telemetry in enumerate(inputs.telemetry):
+            if telemetry != self._last_telemetry[i]:
+                self._last_telemetry[i] = telemetry
+                self.write(topics.TELEMETRY, t, topics.telemetry_message(t, self.names[i], telemetry))
+        for text in output.events:
+            self.event(t, text, "station", topics.EventLevel.WARNING if "->" not in text else topics.EventLevel.INFO)
+        if output.policy_step is not None:
+            self._record_step(t, output.policy_step, station)
+        if output.setpoints:
+            self.write(topics.SETPOINT, t, {"t_ns": t, "agents": {
+                self.names[s.agent]: setpoint_dict(s) for s in output.setpoints}})
+        if t >= self._next_pose_ns and cfg.records("scene"):
+            self._next_pose_ns = t + station.stream_period_ns
+            tracked = {name: (track.position, track.quaternion or (0.0, 0.0, 0.0, 1.0))
+                       for name, track in output.tracks.items() if track.position is not None}
+            self.write(topics.TF, t, topics.transforms_message(t, tracked))
+            self.write(topics.POSES, t, topics.poses_message(t, list(tracked.values())))
+
+    def _record_step(self, t: int, step, station: "Station") -> None:
+        cfg, names, k = self.cfg, self.names, step.step
+        readings, beliefs, graph = step.readings, step.beliefs, step.graph
+        measured = np.flatnonzero(readings.measured)
+        self.write(topics.GP_STATE, t, {"t_ns": t, "step": k,
+                                        "agents": {names[i]: gp_state_dict(beliefs, i) for i in range(len(names))}})
+        self.write(topics.ACTION, t, {"t_ns": t, "step": k, "agents": {
+            names[i]: step.actions[i].tolist() for i in measured}})
+        if cfg.records("sensor"):
+            self.write(topics.SENSOR, t, {"t_ns": t, "step": k, "agents": {
+                names[i]: {"position": readings.positions[i].tolist(), "value": float(readings.values[i])}
+                for i in measured}})
+        if cfg.records("consensus"):
+            self.write(topics.CONSENSUS_MESSAGES, t, {"t_ns": t, "step": k, "messages": [
+                {"sender": names[j], "receiver": names[i],
+                 "state": {"weight": float(graph.weights[i, j]), "samples": int(beliefs.samples[j])}}
+                for i, j in zip(*np.nonzero(graph.adjacency))]})
+        if cfg.records("observations"):
+            self.write(topics.OBSERVATION_INPUTS, t, {"t_ns": t, "step": k, "agents": {
+                names[i]: {"position": readings.positions[i].tolist(),
+                           "velocity": step.observation.velocities[i].tolist(),
+                           "neighbours": [names[j] for j in np.flatnonzero(graph.adjacency[i])]}
+                for i in measured}})
+        if cfg.records("maps"):
+            for i in measured:
+                self.write(topics.gp_mean_topic(names[i]), t, topics.grid_message(t, beliefs.mean[i], self.placement))
+                self.write(topics.gp_std_topic(names[i]), t, topics.grid_message(t, beliefs.std[i], self.placement))
+        if cfg.records("scene"):
+            self._record_scene(t, readings, graph, station)
+
+    def _record_scene(self, t: int, readings, graph, station: "Station") -> None:
+        ws, cfg = self.cfg.workspace, self.cfg
+        targets = [(*ws.to_lab(tuple(p)), 0.0) for p in readings.targets]
+        obstacles = [((*o.position_m, 0.0), o.radius_m) for o in cfg.mission.obstacles]
+        lab = {i: station.tracker.track(name, t).position for i, name in enumerate(self.names)}
+        links = [(lab[i], lab[j]) for i, j in zip(*np.nonzero(np.triu(graph.adjacency)))
+                 if lab[i] is not None and lab[j] is not None]
+        self.write(topics.SCENE, t, topics.scene_message(
+            t, targets, obstacles, (cfg.safety.geofence_min_m, cfg.safety.geofence_max_m), links))
+

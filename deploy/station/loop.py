@@ -1,0 +1,266 @@
+"""The ground-station loop: one tick, as in ARCHITECTURE.md, from a mocap frame to setpoints and the log.
+
+`Station.tick` is the whole pipeline, stage after stage; each stage is a small function or object with
+typed inputs and outputs. The tick reads only its TickInput (recorded) and the station's own state, and
+its clock is the input's `t_ns`, so a replay of the recorded inputs reproduces every output bit for bit.
+Sending (pose forwarding, setpoints) and recording are the tick's only side effects; a replay runs
+without vehicles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from cfswarm.consensus.grid import MapGrid
+from cfswarm.deploy.config import FlightConfig
+from cfswarm.deploy.radio.base import LinkError, VehicleLink
+from cfswarm.deploy.station.belief import Beliefs, CommGraph, ConsensusNodes, build_graph
+from cfswarm.deploy.station.command import VelocityCommand, map_actions
+from cfswarm.deploy.station.inputs import TickInput, telemetry_age_s
+from cfswarm.deploy.station.phases import AgentMode, FlightSchedule, Manoeuvre, ModeChange, ModeSupervisor, Phase
+from cfswarm.deploy.station.safety import AgentHealthInput, SafeSetpoints, Verdict, assess_health, filter_velocities
+from cfswarm.deploy.station.sensing import SensorReadings, VirtualSensing
+from cfswarm.deploy.station.streaming import Setpoint, SetpointKind, SetpointStreamer
+from cfswarm.mocap.tracker import AgentTrack, Tracker
+from cfswarm.policy.interface import Policy
+from cfswarm.policy.observation import Observation, ObservationSpec, build_observation
+
+KEEP_ALIVE_PERIOD_NS = 250_000_000  # the firmware's e-stop watchdog fires after 1000 ms without one
+
+
+@dataclass(frozen=True)
+class Seeds:
+    """Every random draw of a run comes from these (recorded in the log)."""
+
+    sensor: int
+    policy: int
+
+    @classmethod
+    def from_mission_seed(cls, seed: int) -> "Seeds":
+        sensor, policy = np.random.SeedSequence(seed).generate_state(2)
+        return cls(int(sensor), int(policy))
+
+    def as_dict(self) -> dict[str, int]:
+        return {"sensor": self.sensor, "policy": self.policy}
+
+
+@dataclass(frozen=True)
+class PolicyStep:
+    """The policy-side outputs of one mission step."""
+
+    step: int
+    readings: SensorReadings
+    graph: CommGraph
+    beliefs: Beliefs
+    observation: Observation
+    actions: np.ndarray  # (N, 2) raw policy output, policy frame
+    command: VelocityCommand
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    t_ns: int
+    phase: Phase
+    tracks: dict[str, AgentTrack]
+    verdicts: tuple[Verdict, ...]
+    changes: tuple[ModeChange, ...]
+    policy_step: PolicyStep | None
+    safe: SafeSetpoints | None
+    setpoints: tuple[Setpoint, ...]
+    keep_alive: bool
+    events: tuple[str, ...]
+
+
+@dataclass
+class StationState:
+    """What the loop carries from one tick to the next (besides the stages' own state)."""
+
+    n_agents: int
+    schedule: FlightSchedule | None = None
+    next_step: int = 0
+    next_stream_ns: int = 0
+    last_stream_ns: int | None = None
+    next_keep_alive_ns: int = 0
+    policy_velocity: np.ndarray = field(init=False)  # (N, 2) MPE velocity, policy frame
+    lab_velocity: np.ndarray = field(init=False)  # (N, 2) m/s, held between policy steps
+    last_setpoint: np.ndarray = field(init=False)  # (N, 3) m/s, last velocity sent
+
+    def __post_init__(self) -> None:
+        self.policy_velocity = np.zeros((self.n_agents, 2))
+        self.lab_velocity = np.zeros((self.n_agents, 2))
+        self.last_setpoint = np.zeros((self.n_agents, 3))
+
+
+class Station:
+    """One flight's pipeline. `links` is None in a replay (nothing is sent)."""
+
+    def __init__(self, cfg: FlightConfig, policy: Policy, seeds: Seeds, spec: ObservationSpec,
+                 links: Sequence[VehicleLink] | None = None, recorder=None):
+        self.cfg = cfg
+        self.names = [v.name for v in cfg.vehicles]
+        n = len(self.names)
+        self.policy = policy
+        self.policy.reset(seeds.policy)
+        self.seeds = seeds
+        self.spec = spec
+        self.tracker = Tracker({v.name: v.rigid_body for v in cfg.vehicles})
+        self.sensing = VirtualSensing(cfg, seeds.sensor)
+        self.consensus = ConsensusNodes(n, cfg.mission.sigma_n ** 2, MapGrid(spec.image_size, spec.image_size),
+                                        cfg.mission.consensus_rounds)
+        self.supervisor = ModeSupervisor(n, round((cfg.mission.land_duration_s + 0.5) * 1e9))
+        self.obstacles = np.array([cfg.workspace.to_policy(o.position_m) for o in cfg.mission.obstacles],
+                                  dtype=np.float64).reshape(-1, 2)
+        self.d_comm = cfg.mission.d_comm_m / cfg.workspace.half_size_m
+        self.links = list(links) if links is not None else None
+        self.streamer = SetpointStreamer(self.links) if self.links is not None else None
+        self.recorder = recorder
+        self.state = StationState(n)
+        self.stream_period_ns = round(1e9 / cfg.mission.setpoint_rate_hz)
+
+    # ---------------------------------------------------------------------------------------------
+    def tick(self, inputs: TickInput) -> TickOutput:
+        """tracker -> pose forwarding -> health -> [sensor -> graph -> consensus -> observation -> policy
+        -> command] on policy steps -> safety filter -> setpoint streaming -> recorder."""
+        t = inputs.t_ns
+        tracks = self.track(inputs)
+        events = self.forward_poses(inputs, tracks)
+        verdicts, changes, phase = self.supervise(inputs, tracks)
+        events += [f"{self.names[c.agent]}: {c.old.value} -> {c.new.value} ({c.reason})" for c in changes]
+        step = None
+        if self.step_due(t, phase):
+            readings = self.sense(tracks)
+            graph = build_graph(readings.positions, readings.measured, self.d_comm)
+            beliefs = self.consensus.step(readings, graph, t)
+            observation = build_observation(beliefs.mean, beliefs.std, readings.positions,
+                                            self.state.policy_velocity, graph.adjacency, self.obstacles, self.spec)
+            actions = np.asarray(self.policy.act(observation), dtype=np.float64)
+            command = self.command(actions, readings.measured)
+            step = PolicyStep(readings.step, readings, graph, beliefs, observation, actions, command)
+            events += [f"{self.names[i]}: non-finite action {actions[i].tolist()}: hovering"
+                       for i in np.flatnonzero(command.invalid_action & readings.measured)]
+        safe, setpoints, keep_alive = self.safety_filter(t, tracks, changes)
+        events += self.stream(setpoints, keep_alive, inputs)
+        output = TickOutput(t, phase, tracks, verdicts, tuple(changes), step, safe, setpoints, keep_alive,
+                            tuple(events))
+        if self.recorder is not None:
+            self.recorder.record(inputs, output, self)
+        return output
+
+    @property
+    def done(self) -> bool:
+        return self.supervisor.done
+
+    @property
+    def modes(self) -> list[AgentMode]:
+        return self.supervisor.modes
+
+    # -- stages -----------------------------------------------------------------------------------
+    def track(self, inputs: TickInput) -> dict[str, AgentTrack]:
+        if inputs.frame is not None:
+            self.tracker.update(inputs.frame)
+        return self.tracker.tracks(inputs.t_ns)
+
+    def forward_poses(self, inputs: TickInput, tracks: dict[str, AgentTrack]) -> list[str]:
+        """External pose to every tracked Crazyflie at the mocap rate: its onboard estimator needs it."""
+        if self.links is None or inputs.frame is None:
+            return []
+        problems = []
+        for link, name, telemetry in zip(self.links, self.names, inputs.telemetry):
+            track = tracks[name]
+            if track.tracked and track.t_ns == inputs.frame.t_ns and telemetry.connected:
+                try:
+                    link.send_pose(track.position, track.quaternion)
+                except (LinkError, OSError) as error:
+                    problems.append(f"{name}: pose not forwarded: {error}")
+        return problems
+
+    def supervise(self, inputs: TickInput, tracks: dict[str, AgentTrack]):
+        """Health verdicts, then each agent's mode on the schedule (first tick: takeoff)."""
+        t = inputs.t_ns
+        if self.state.schedule is None:
+            self.state.schedule = FlightSchedule.from_config(self.cfg, t)
+            self.state.next_stream_ns = t
+            self.state.next_keep_alive_ns = t
+        verdicts = tuple(assess_health(self._health_input(tracks[name], telemetry, t), self.cfg.safety)
+                         for name, telemetry in zip(self.names, inputs.telemetry))
+        phase = self.state.schedule.phase(t)
+        changes = self.supervisor.update(t, phase, verdicts, inputs.operator)
+        for change in changes:
+            if change.old is AgentMode.MISSION:
+                self.state.lab_velocity[change.agent] = 0.0
+                self.state.policy_velocity[change.agent] = 0.0
+        return verdicts, changes, phase
+
+    @staticmethod
+    def _health_input(track: AgentTrack, telemetry, t_ns: int) -> AgentHealthInput:
+        age = float("inf") if track.age_ms is None else track.age_ms / 1e3
+        return AgentHealthInput(age, track.position, telemetry.connected, telemetry_age_s(telemetry, t_ns),
+                                telemetry.battery_v, bool(telemetry.locked))
+
+    def step_due(self, t_ns: int, phase: Phase) -> bool:
+        schedule = self.state.schedule
+        return (phase is Phase.MISSION and self.state.next_step < schedule.steps
+                and t_ns >= schedule.step_time_ns(self.state.next_step)
+                and AgentMode.MISSION in self.supervisor.modes)
+
+    def sense(self, tracks: dict[str, AgentTrack]) -> SensorReadings:
+        """The virtual sensor at each mission agent's position (policy frame)."""
+        step = self.state.next_step
+        self.state.next_step += 1
+        measured = np.array([mode is AgentMode.MISSION for mode in self.supervisor.modes])
+        positions = np.array([self.cfg.workspace.to_policy(tracks[n].position[:2]) if tracks[n].position else (0.0, 0.0)
+                              for n in self.names], dtype=np.float64)
+        return self.sensing.measure(step, positions, measured)
+
+    def command(self, actions: np.ndarray, in_mission: np.ndarray) -> VelocityCommand:
+        command = map_actions(actions, self.state.policy_velocity, self.cfg.workspace)
+        self.state.policy_velocity = np.where(in_mission[:, None], command.policy_velocity, 0.0)
+        self.state.lab_velocity = np.where(in_mission[:, None], command.lab_velocity, 0.0)
+        return command
+
+    def safety_filter(self, t_ns: int, tracks: dict[str, AgentTrack], changes: Sequence[ModeChange]):
+        """Manoeuvres of this tick's mode changes now; velocity setpoints for mission agents at the stream rate."""
+        setpoints = [self._manoeuvre(change) for change in changes if change.manoeuvre is not None]
+        safe = None
+        state = self.state
+        if t_ns >= state.next_stream_ns:
+            while state.next_stream_ns <= t_ns:
+                state.next_stream_ns += self.stream_period_ns
+            period = (self.stream_period_ns if state.last_stream_ns is None else t_ns - state.last_stream_ns) / 1e9
+            state.last_stream_ns = t_ns
+            modes = self.supervisor.modes
+            commanded = np.array([m is AgentMode.MISSION for m in modes])
+            airborne = np.array([m.airborne for m in modes])
+            positions = np.array([tracks[n].position if tracks[n].position else (np.nan,) * 3 for n in self.names])
+            safe = filter_velocities(state.lab_velocity, state.last_setpoint, positions, commanded, airborne,
+                                     self.cfg.workspace.altitude_m, period, self.cfg.safety)
+            state.last_setpoint = safe.velocity
+            for i in np.flatnonzero(commanded):
+                limited = tuple(name for name, flags in (("speed", safe.speed_limited), ("accel", safe.accel_limited),
+                                                         ("separation", safe.separation_limited),
+                                                         ("geofence", safe.geofence_limited)) if flags[i])
+                setpoints.append(Setpoint(int(i), SetpointKind.VELOCITY, tuple(safe.velocity[i].tolist()),
+                                          limited_by=limited))
+        keep_alive = t_ns >= state.next_keep_alive_ns
+        if keep_alive:
+            state.next_keep_alive_ns = t_ns + KEEP_ALIVE_PERIOD_NS
+        return safe, tuple(setpoints), keep_alive
+
+    def _manoeuvre(self, change: ModeChange) -> Setpoint:
+        mission = self.cfg.mission
+        if change.manoeuvre is Manoeuvre.TAKEOFF:
+            return Setpoint(change.agent, SetpointKind.TAKEOFF, height_m=self.cfg.workspace.altitude_m,
+                            duration_s=mission.takeoff_duration_s)
+        if change.manoeuvre is Manoeuvre.LAND:
+            return Setpoint(change.agent, SetpointKind.LAND, duration_s=mission.land_duration_s)
+        return Setpoint(change.agent, SetpointKind.STOP)
+
+    def stream(self, setpoints: Sequence[Setpoint], keep_alive: bool, inputs: TickInput) -> list[str]:
+        if self.streamer is None:
+            return []
+        reachable = [t.connected and mode is not AgentMode.DROPPED
+                     for t, mode in zip(inputs.telemetry, self.supervisor.modes)]
+        return self.streamer.send(setpoints, keep_alive, reachable)

@@ -1,0 +1,220 @@
+"""The flight's phases and each agent's mode: connect, preflight, takeoff, mission, land.
+
+Connect and preflight run before the loop (they block, with timeouts, and never take off). Takeoff,
+mission and land run inside the loop's tick on its own clock: `FlightSchedule` says which phase a tick
+time falls in, and `ModeSupervisor` moves each agent between modes on the schedule, on the health
+verdicts of the safety layer, and on the operator's Ctrl-C. Both are pure functions of their inputs,
+so a replay makes the same decisions.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Sequence
+
+from cfswarm.deploy.config import FlightConfig
+from cfswarm.deploy.radio.base import LinkError, VehicleLink
+from cfswarm.deploy.station.inputs import Operator
+from cfswarm.deploy.station.safety import Verdict
+
+SETTLE_S = 0.5  # hover after the takeoff command's duration before the mission starts
+
+
+class Phase(str, Enum):
+    TAKEOFF = "takeoff"
+    MISSION = "mission"
+    LAND = "land"
+    DONE = "done"
+
+
+class AgentMode(str, Enum):
+    GROUNDED = "grounded"
+    TAKING_OFF = "taking off"
+    MISSION = "mission"
+    LANDING = "landing"
+    LANDED = "landed"
+    DROPPED = "dropped"  # its link is lost: nothing can reach it; its firmware watchdogs take over
+    STOPPED = "stopped"  # motors off (second Ctrl-C, or its firmware locked)
+
+    @property
+    def airborne(self) -> bool:
+        return self in (AgentMode.TAKING_OFF, AgentMode.MISSION, AgentMode.LANDING)
+
+    @property
+    def finished(self) -> bool:
+        return self in (AgentMode.LANDED, AgentMode.DROPPED, AgentMode.STOPPED)
+
+
+@dataclass(frozen=True)
+class FlightSchedule:
+    """Phase boundaries relative to the first tick, from the configuration."""
+
+    start_ns: int
+    takeoff_ns: int
+    step_ns: int
+    steps: int
+    land_ns: int
+
+    @classmethod
+    def from_config(cls, cfg: FlightConfig, start_ns: int) -> "FlightSchedule":
+        return cls(start_ns, round((cfg.mission.takeoff_duration_s + SETTLE_S) * 1e9),
+                   round(cfg.workspace.policy_step_s * 1e9), cfg.policy_steps,
+                   round((cfg.mission.land_duration_s + SETTLE_S) * 1e9))
+
+    @property
+    def mission_start_ns(self) -> int:
+        return self.start_ns + self.takeoff_ns
+
+    @property
+    def mission_end_ns(self) -> int:
+        return self.mission_start_ns + self.steps * self.step_ns
+
+    def phase(self, t_ns: int) -> Phase:
+        if t_ns < self.mission_start_ns:
+            return Phase.TAKEOFF
+        return Phase.MISSION if t_ns < self.mission_end_ns else Phase.LAND
+
+    def step_time_ns(self, step: int) -> int:
+        return self.mission_start_ns + step * self.step_ns
+
+
+class Manoeuvre(str, Enum):
+    """A one-off command for one agent, sent once when its mode changes."""
+
+    TAKEOFF = "takeoff"
+    LAND = "land"
+    STOP = "stop"
+
+
+@dataclass(frozen=True)
+class ModeChange:
+    agent: int
+    old: AgentMode
+    new: AgentMode
+    reason: str
+    manoeuvre: Manoeuvre | None
+
+
+@dataclass
+class ModeSupervisor:
+    """Each agent's mode; `update` applies one tick's schedule, verdicts and operator request."""
+
+    n_agents: int
+    land_ns: int
+    modes: list[AgentMode] = field(init=False)
+    since_ns: list[int] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.modes = [AgentMode.GROUNDED] * self.n_agents
+        self.since_ns = [0] * self.n_agents
+
+    def update(self, t_ns: int, phase: Phase, verdicts: Sequence[Verdict], operator: Operator) -> list[ModeChange]:
+        changes = []
+        for i, mode in enumerate(self.modes):
+            change = self._next(i, mode, t_ns, phase, verdicts[i], operator)
+            if change is not None:
+                self.modes[i], self.since_ns[i] = change.new, t_ns
+                changes.append(change)
+        return changes
+
+    def _next(self, i: int, mode: AgentMode, t_ns: int, phase: Phase, verdict: Verdict,
+              operator: Operator) -> ModeChange | None:
+        def to(new: AgentMode, reason: str, manoeuvre: Manoeuvre | None) -> ModeChange:
+            return ModeChange(i, mode, new, reason, manoeuvre)
+
+        if mode.finished:
+            return None
+        if verdict is Verdict.LINK_LOST:
+            return to(AgentMode.DROPPED, verdict.value, None)
+        if operator is Operator.STOP_ALL or verdict is Verdict.LOCKED:
+            return to(AgentMode.STOPPED, operator.value if operator is Operator.STOP_ALL else verdict.value,
+                      Manoeuvre.STOP)
+        if mode is AgentMode.GROUNDED:
+            if operator is Operator.LAND_ALL:
+                return to(AgentMode.LANDED, "operator: " + operator.value + " before takeoff", None)
+            return to(AgentMode.TAKING_OFF, "takeoff", Manoeuvre.TAKEOFF)
+        if mode is AgentMode.LANDING:
+            if t_ns - self.since_ns[i] >= self.land_ns:
+                return to(AgentMode.LANDED, "landed", Manoeuvre.STOP)
+            return None
+        if operator is Operator.LAND_ALL:
+            return to(AgentMode.LANDING, "operator: " + operator.value, Manoeuvre.LAND)
+        if verdict.lands:
+            return to(AgentMode.LANDING, verdict.value, Manoeuvre.LAND)
+        if phase is Phase.LAND:
+            return to(AgentMode.LANDING, "mission complete", Manoeuvre.LAND)
+        if mode is AgentMode.TAKING_OFF and phase is Phase.MISSION:
+            return to(AgentMode.MISSION, "mission start", None)
+        return None
+
+    @property
+    def done(self) -> bool:
+        return all(mode.finished for mode in self.modes)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Before the loop: connect and preflight
+
+
+@dataclass(frozen=True)
+class Check:
+    vehicle: str
+    name: str
+    passed: bool
+    detail: str
+
+
+@dataclass(frozen=True)
+class PreflightReport:
+    checks: tuple[Check, ...]
+
+    @property
+    def passed(self) -> bool:
+        return all(check.passed for check in self.checks)
+
+    def failures(self) -> list[Check]:
+        return [check for check in self.checks if not check.passed]
+
+
+def preflight_checks(cfg: FlightConfig, links: Sequence[VehicleLink], tracks: dict, now_ns: int) -> PreflightReport:
+    """Every vehicle connected, tracked, battery above warning, estimator converged, inside the geofence.
+
+    `tracks` maps vehicle name -> the mocap tracker's AgentTrack at `now_ns`.
+    """
+    safety = cfg.safety
+    checks: list[Check] = []
+    for vehicle, link in zip(cfg.vehicles, links):
+        telemetry = link.telemetry()
+        track = tracks.get(vehicle.name)
+        checks.append(Check(vehicle.name, "connected", telemetry.connected,
+                            "link up" if telemetry.connected else f"no link to {vehicle.uri}"))
+        tracked = track is not None and track.tracked and track.position is not None
+        checks.append(Check(vehicle.name, "tracked", tracked,
+                            f"rigid body {vehicle.rigid_body!r} at {_fmt(track.position)}" if tracked else
+                            f"mocap does not track rigid body {vehicle.rigid_body!r}; check its name and markers"))
+        battery = telemetry.battery_v
+        checks.append(Check(vehicle.name, "battery", battery is not None and battery >= safety.battery_warning_v,
+                            "no battery reading yet" if battery is None else
+                            f"{battery:.2f} V (warning below {safety.battery_warning_v:.2f} V)"))
+        if tracked and telemetry.position is not None:
+            error = sum((a - b) ** 2 for a, b in zip(telemetry.position, track.position)) ** 0.5
+            converged = error <= safety.estimator_tolerance_m
+            detail = (f"onboard estimate {error * 100:.1f} cm from mocap "
+                      f"(tolerance {safety.estimator_tolerance_m * 100:.0f} cm)")
+        else:
+            converged, detail = False, "no onboard position estimate or no mocap pose to compare with"
+        checks.append(Check(vehicle.name, "estimator converged", converged, detail))
+        inside = tracked and safety.inside_geofence(track.position)
+        checks.append(Check(vehicle.name, "inside geofence", inside,
+                            "inside" if inside else f"at {_fmt(track.position if track else None)}, fence "
+                            f"{list(safety.geofence_min_m)} .. {list(safety.geofence_max_m)}"))
+        if telemetry.locked:
+            checks.append(Check(vehicle.name, "not locked", False, "the supervisor is locked: reboot the Crazyflie"))
+    return PreflightReport(tuple(checks))
+
+
+def _fmt(position) -> str:
+    return "unknown" if position is None else "(" + ", ".join(f"{v:.2f}" for v in position) + ") m"
+

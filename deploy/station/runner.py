@@ -1,0 +1,192 @@
+"""One flight from start to finish: connect, preflight, then the loop (takeoff, mission, land), then close.
+
+The same function serves `cfswarm fly`, `cfswarm dry-run` (vehicles and mocap on loopback) and
+`cfswarm check` (stops after preflight). Ctrl-C during the loop lands everyone; a second Ctrl-C stops
+the motors. If this process dies instead, every Crazyflie's e-stop watchdog (fed by the loop) stops it
+within about a second.
+"""
+
+from __future__ import annotations
+
+import datetime
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from cfswarm.deploy.config import FlightConfig, config_to_dict
+from cfswarm.deploy.radio.base import LinkError
+from cfswarm.deploy.station.inputs import Operator, TickInput
+from cfswarm.deploy.station.loop import Seeds, Station, TickOutput
+from cfswarm.deploy.station.phases import PreflightReport, preflight_checks
+from cfswarm.mocap.tracker import Tracker
+
+CONNECT_TIMEOUT_S = 20.0
+MOCAP_READY_TIMEOUT_S = 10.0
+PREFLIGHT_TIMEOUT_S = 10.0
+# The loop never waits longer than this for a frame: stale mocap must still be noticed and streamed around.
+FRAME_WAIT_S = 0.02
+# After the last agent landed nothing more can happen; a flight that never gets there is ended by this.
+OVERRUN_S = 30.0
+
+
+class FlightAborted(RuntimeError):
+    """The flight could not start (connect or preflight failed); the message says what to fix."""
+
+
+class OperatorSignals:
+    """Ctrl-C: the first lands everyone, the second stops the motors; restores the old handler after."""
+
+    def __init__(self) -> None:
+        self.presses = 0
+        self._previous = None
+
+    def __enter__(self) -> "OperatorSignals":
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def _on_sigint(self, _signum, _frame) -> None:
+        self.presses += 1
+
+    @property
+    def request(self) -> Operator:
+        return (Operator.NONE, Operator.LAND_ALL)[min(self.presses, 1)] if self.presses < 2 else Operator.STOP_ALL
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+@dataclass
+class FlightSummary:
+    log_path: Path | None
+    preflight: PreflightReport | None
+    ticks: int = 0
+    policy_steps: int = 0
+    final_modes: dict[str, str] = field(default_factory=dict)
+    events: list[str] = field(default_factory=list)
+    recorder_stats: object = None
+    duration_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.preflight is not None and self.preflight.passed and all(
+            mode == "landed" for mode in self.final_modes.values())
+
+
+def default_log_path(cfg: FlightConfig) -> Path:
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S")
+    folder = Path(cfg.logging.folder)
+    path = folder / f"{stamp}.mcap"
+    n = 1
+    while path.exists():  # two flights in one second: never overwrite
+        path, n = folder / f"{stamp}-{n}.mcap", n + 1
+    return path
+
+
+def make_policy(cfg: FlightConfig, seed: int):
+    """The mission's policy and the observation spec it reads: a baseline by name, or an exported file."""
+    from cfswarm.policy.baselines import ClassicalSearchTrackPolicy, HoverPolicy, RandomPolicy
+    from cfswarm.policy.observation import ObservationSpec
+    from cfswarm.policy.runtime import load_policy
+
+    baselines = {"classical": ClassicalSearchTrackPolicy, "hover": HoverPolicy, "random": lambda: RandomPolicy(seed)}
+    if cfg.mission.policy in baselines:
+        return baselines[cfg.mission.policy](), ObservationSpec()
+    policy = load_policy(cfg.mission.policy)  # PolicyFileError / PolicyMismatchError name the problem
+    return policy, policy.spec
+
+
+def mocap_source(cfg: FlightConfig):
+    """The configured mocap behind the non-blocking MocapSource interface (libmotioncapture in a worker)."""
+    from cfswarm.mocap.libmotioncapture_source import LibMotionCaptureSource, MocapConfig
+
+    bodies = tuple(v.rigid_body for v in cfg.vehicles)
+    return LibMotionCaptureSource(MocapConfig(cfg.mocap.type, cfg.mocap.host, dict(cfg.mocap.options), bodies))
+
+
+def connect(swarm, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Phase 1: every vehicle connected in parallel, or LinkError naming each one that failed."""
+    swarm.connect_all(timeout_s)
+
+
+def preflight(cfg: FlightConfig, links, mocap, timeout_s: float = PREFLIGHT_TIMEOUT_S) -> PreflightReport:
+    """Phase 2: forward mocap poses until every check passes (the estimators converge) or time runs out."""
+    tracker = Tracker({v.name: v.rigid_body for v in cfg.vehicles})
+    deadline = time.monotonic() + timeout_s
+    report = None
+    while True:
+        frame = mocap.wait(0.05)
+        now = time.monotonic_ns()
+        if frame is not None:
+            tracker.update(frame)
+            for link, vehicle in zip(links, cfg.vehicles):
+                track = tracker.track(vehicle.name, now)
+                if track.tracked:
+                    try:
+                        link.send_pose(track.position, track.quaternion)
+                    except LinkError:
+                        pass  # reported by the "connected" check
+        report = preflight_checks(cfg, links, tracker.tracks(now), now)
+        if report.passed or time.monotonic() > deadline:
+            return report
+
+
+def run_loop(station: Station, links, mocap, view=None, signals: OperatorSignals | None = None,
+             on_tick: Callable[[TickOutput], None] | None = None) -> int:
+    """Phases 3-5 inside the tick: returns the number of ticks run."""
+    ticks = 0
+    signals = signals or OperatorSignals()
+    end_by = None
+    while not station.done:
+        frame = mocap.wait(FRAME_WAIT_S)
+        t_ns = frame.t_ns if frame is not None else time.monotonic_ns()
+        inputs = TickInput(t_ns, frame, tuple(link.telemetry() for link in links), signals.request)
+        output = station.tick(inputs)
+        ticks += 1
+        if on_tick is not None:
+            on_tick(output)
+        if view is not None:
+            view.update(station, inputs, output)
+        schedule = station.state.schedule
+        end_by = end_by or schedule.mission_end_ns + round((OVERRUN_S + station.cfg.mission.land_duration_s) * 1e9)
+        if t_ns > end_by:
+            break
+    return ticks
+
+
+def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None, *, config_text: str | None = None,
+        show_view: bool = True, check_only: bool = False, on_tick=None, extra_seeds: dict | None = None,
+        ) -> FlightSummary:
+    """Connect, preflight and (unless check_only) fly the mission; the flight log goes to `log_path`."""
+    from cfswarm.deploy.recording.recorder import Recorder, RunInfo
+    from cfswarm.deploy.station.flight_log import StationRecorder
+    from cfswarm.deploy.station.status_view import StatusView
+
+    seeds = Seeds.from_mission_seed(cfg.mission.seed)
+    policy, spec = make_policy(cfg, seeds.policy)
+    mocap.start()
+    connect(swarm)
+    links = swarm.links
+    report = preflight(cfg, links, mocap)
+    summary = FlightSummary(None, report)
+    if check_only or not report.passed:
+        return summary
+    log_path = log_path or default_log_path(cfg)
+    run = RunInfo(config=config_to_dict(cfg), seeds={**seeds.as_dict(), **(extra_seeds or {})}, mode=mode,
+                  config_text=config_text)
+    started = time.monotonic()
+    with Recorder(log_path, run) as recorder:
+        station = Station(cfg, policy, seeds, spec, links, StationRecorder(recorder, cfg))
+        with OperatorSignals() as signals, StatusView(cfg, enabled=show_view) as view:
+            summary.ticks = run_loop(station, links, mocap, view, signals, on_tick)
+        summary.policy_steps = station.state.next_step
+        summary.final_modes = {name: mode.value for name, mode in zip(station.names, station.modes)}
+        summary.events = view.events
+    summary.recorder_stats = recorder.stats()
+    summary.log_path = log_path
+    summary.duration_s = time.monotonic() - started
+    return summary

@@ -1,0 +1,90 @@
+"""The live terminal view of a flight (rich): one row per agent, the mission clock, the latest events.
+
+Rendering costs milliseconds, so the loop hands each tick to `update`, which keeps the events and
+redraws at most `refresh_hz` times a second. Disabled (tests, no terminal), it only keeps the events.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from cfswarm.deploy.config import FlightConfig
+
+EVENT_LINES = 8
+MODE_STYLES = {"mission": "green", "taking off": "cyan", "landing": "yellow", "landed": "blue",
+               "dropped": "bold red", "stopped": "bold red", "grounded": "dim"}
+
+
+def _fmt(value, spec: str, unit: str = "") -> str:
+    return "-" if value is None or (isinstance(value, float) and not np.isfinite(value)) else f"{value:{spec}}{unit}"
+
+
+class StatusView:
+    def __init__(self, cfg: FlightConfig, enabled: bool = True, refresh_hz: float = 4.0,
+                 console: Console | None = None):
+        self.cfg = cfg
+        self.events: list[str] = []
+        self._recent: deque[str] = deque(maxlen=EVENT_LINES)
+        self._period_ns = round(1e9 / refresh_hz)
+        self._next_ns = 0
+        self._console = console or Console()
+        self._live = Live(console=self._console, auto_refresh=False, transient=False) if enabled else None
+        self._actions: dict[int, tuple[float, float]] = {}
+        self._samples: dict[int, int] = {}
+
+    def __enter__(self) -> "StatusView":
+        if self._live is not None:
+            self._live.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._live is not None:
+            self._live.stop()
+
+    def update(self, station, inputs, output) -> None:
+        schedule = station.state.schedule
+        start = schedule.start_ns if schedule else output.t_ns
+        for text in output.events:
+            line = f"{(output.t_ns - start) / 1e9:7.2f} s  {text}"
+            self.events.append(line)
+            self._recent.append(line)
+        if output.policy_step is not None:
+            step = output.policy_step
+            for i in np.flatnonzero(step.readings.measured):
+                self._actions[i] = tuple(step.actions[i])
+                self._samples[i] = int(step.beliefs.samples[i])
+        if self._live is None or output.t_ns < self._next_ns:
+            return
+        self._next_ns = output.t_ns + self._period_ns
+        self._live.update(self.render(station, inputs, output), refresh=True)
+
+    def render(self, station, inputs, output) -> Group:
+        schedule = station.state.schedule
+        elapsed = (output.t_ns - schedule.start_ns) / 1e9
+        mission = (output.t_ns - schedule.mission_start_ns) / 1e9
+        title = (f"{self.cfg.name}  phase {output.phase.value}  t = {elapsed:6.1f} s  mission "
+                 f"{max(mission, 0.0):5.1f} / {schedule.steps * schedule.step_ns / 1e9:.0f} s  "
+                 f"step {station.state.next_step}/{schedule.steps}")
+        table = Table(title=title, expand=False)
+        for column in ("agent", "mode", "verdict", "position m", "battery", "latency", "mocap age", "fused",
+                       "action"):
+            table.add_column(column)
+        for i, name in enumerate(station.names):
+            track = output.tracks[name]
+            mode = station.modes[i].value
+            t = inputs.telemetry[i]
+            action = self._actions.get(i)
+            table.add_row(
+                name, Text(mode, style=MODE_STYLES.get(mode, "")), output.verdicts[i].value,
+                "-" if track.position is None else "(" + ", ".join(f"{v:5.2f}" for v in track.position) + ")",
+                _fmt(t.battery_v, ".2f", " V"), _fmt(t.link_latency_ms, ".0f", " ms"),
+                _fmt(track.age_ms, ".0f", " ms"), str(self._samples.get(i, 0)),
+                "-" if action is None else f"({action[0]:+.2f}, {action[1]:+.2f})",
+            )
+        return Group(table, Text("\n".join(self._recent) or "no events yet", style="dim"))

@@ -1,0 +1,65 @@
+"""The streaming stage: setpoints and manoeuvres out to the vehicles, and the e-stop keep-alive.
+
+The tick decides what to send (Setpoint, a plain record); `SetpointStreamer` sends it. A send that fails
+(the link went down between two ticks) is reported, never raised: the health check of the next tick
+drops that vehicle and the others carry on. A replay has no vehicles, so it decides and does not send.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from typing import Sequence
+
+from cfswarm.deploy.radio.base import LinkError, VehicleLink
+
+
+class SetpointKind(str, Enum):
+    VELOCITY = "velocity"
+    TAKEOFF = "takeoff"
+    LAND = "land"
+    STOP = "stop"
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One command for one agent, lab frame."""
+
+    agent: int
+    kind: SetpointKind
+    velocity: tuple[float, float, float] | None = None  # VELOCITY, m/s
+    height_m: float | None = None  # TAKEOFF
+    duration_s: float | None = None  # TAKEOFF, LAND
+    limited_by: tuple[str, ...] = ()  # which safety filters changed a VELOCITY
+
+
+class SetpointStreamer:
+    """Sends one tick's setpoints, and feeds the e-stop watchdog of every vehicle that can hear us."""
+
+    def __init__(self, links: Sequence[VehicleLink]):
+        self.links = list(links)
+
+    def send(self, setpoints: Sequence[Setpoint], keep_alive: bool, reachable: Sequence[bool]) -> list[str]:
+        """Returns one problem line per failed send (the caller logs them as events)."""
+        problems = []
+        for setpoint in setpoints:
+            link = self.links[setpoint.agent]
+            try:
+                if setpoint.kind is SetpointKind.VELOCITY:
+                    link.send_velocity(setpoint.velocity)
+                elif setpoint.kind is SetpointKind.TAKEOFF:
+                    link.takeoff(setpoint.height_m, setpoint.duration_s)
+                elif setpoint.kind is SetpointKind.LAND:
+                    link.land(setpoint.duration_s)
+                else:
+                    link.stop()
+            except (LinkError, OSError) as error:
+                problems.append(f"{link.name}: {setpoint.kind.value} not sent: {error}")
+        if keep_alive:
+            for link, can_hear in zip(self.links, reachable):
+                if can_hear:
+                    try:
+                        link.keep_alive()
+                    except (LinkError, OSError) as error:
+                        problems.append(f"{link.name}: keep-alive not sent: {error}")
+        return problems
