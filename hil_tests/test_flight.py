@@ -1,0 +1,93 @@
+"""Flights through the cflib backend: arming, high-level takeoff, go_to, an uploaded trajectory, landing,
+and a velocity-streaming flight. Every position is checked through the Crazyflie's log (its estimate);
+on a virtual Crazyflie the true position is checked too."""
+
+from __future__ import annotations
+
+import time
+
+from cfswarm.deploy.radio.cflib_streamer import PeriodicSender, PeriodicTask
+from cfswarm.deploy.radio.cflib_trajectory import TrajectoryPiece
+
+HEIGHT = 0.5  # above the starting point
+
+
+def near(target, tolerance):
+    return lambda t: sum((a - b) ** 2 for a, b in zip(t.position, target)) ** 0.5 < tolerance
+
+
+def distance(a, b) -> float:
+    return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
+
+
+def take_off(link, wait_until, height=HEIGHT):
+    start = wait_until(link, lambda t: True, 2.0, "a position report").position
+    link.arm()
+    target = (start[0], start[1], start[2] + height)
+    link.takeoff(target[2], 1.5)
+    wait_until(link, lambda t: near(target, 0.05)(t) and t.flying, 5.0, f"hover at {target}")
+    return start, target
+
+
+def land(link, wait_until, start):
+    link.land(1.5, height_m=start[2])
+    wait_until(link, lambda t: t.position[2] < start[2] + 0.05 and t.flying is False, 6.0, "landed, motors off")
+
+
+def test_arming(link, wait_until):
+    link.arm(timeout_s=3.0)
+    telemetry = wait_until(link, lambda t: t.armed, 1.0, "the armed bit")
+    assert not telemetry.locked and not telemetry.flying
+
+
+def test_high_level_takeoff_go_to_trajectory_and_land(link, rig, wait_until):
+    start, hover = take_off(link, wait_until)
+
+    waypoint = (hover[0] + 0.3, hover[1] + 0.2, hover[2] + 0.1)
+    link.go_to(waypoint, 1.5)
+    wait_until(link, near(waypoint, 0.05), 4.0, f"go_to {waypoint}")
+
+    far = (waypoint[0] - 0.4, waypoint[1], waypoint[2])
+    pieces = [TrajectoryPiece.line(waypoint, far, 1.5), TrajectoryPiece.line(far, waypoint, 1.5)]
+    link.upload_trajectory(pieces, trajectory_id=1)
+    link.start_trajectory(1)
+    began = time.monotonic()
+    track = []
+    while time.monotonic() - began < 3.6:
+        telemetry = link.telemetry()
+        track.append((time.monotonic() - began, telemetry.position))
+        time.sleep(0.02)
+    closest_to_far = min(distance(position, far) for _, position in track)
+    assert closest_to_far < 0.08, f"the trajectory never came within 8 cm of its far end {far}"
+    for t, position in track:  # every logged position lies near the planned path (lag allowed)
+        planned = [pieces[0].evaluate(s) if s < 1.5 else pieces[1].evaluate(s - 1.5)
+                   for s in (max(0.0, t - 0.3), t, min(3.0, t + 0.1))]
+        assert min(distance(position, p) for p in planned) < 0.12, f"at {t:.2f} s off the path: {position}"
+    wait_until(link, near(waypoint, 0.05), 1.0, "back at the trajectory's end")
+
+    land(link, wait_until, start)
+    if rig.is_virtual:
+        truth = rig.truth(0).true_position
+        assert distance(truth, link.telemetry().position) < 0.05
+        assert not rig.truth(0).is_flying
+
+
+def test_velocity_streaming_flight(link, wait_until, rig):
+    start, hover = take_off(link, wait_until)
+    before = link.telemetry().position
+    velocity = (0.3, -0.2, 0.0)
+    with PeriodicSender([PeriodicTask("velocity", 0.02, lambda: link.send_velocity(velocity))]) as sender:
+        time.sleep(1.5)
+    assert not sender.errors and sender.tasks[0].runs >= 60
+    moved = [b - a for a, b in zip(before, link.telemetry().position)]
+    assert 0.25 < moved[0] < 0.6 and -0.45 < moved[1] < -0.15, f"moved {moved} under {velocity} m/s for 1.5 s"
+    assert abs(moved[2]) < 0.1
+
+    with PeriodicSender([PeriodicTask("hold", 0.02, lambda: link.send_velocity((0.0, 0.0, 0.0)))]):
+        time.sleep(0.8)
+    speed = sum(v * v for v in link.telemetry().velocity) ** 0.5
+    assert speed < 0.1, f"still moving at {speed:.2f} m/s after a zero-velocity hold"
+
+    # The high-level land after streaming only works if the backend released the CRTP priority.
+    here = link.telemetry().position
+    land(link, wait_until, (here[0], here[1], start[2]))
