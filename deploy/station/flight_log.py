@@ -59,6 +59,7 @@ class StationRecorder:
         ws = cfg.workspace
         self.placement = topics.MapPlacement(ws.centre_m, ws.half_size_m, 0.0)
         self._next_pose_ns = 0
+        self._operator = Operator.NONE
 
     def write(self, topic: str, t_ns: int, message) -> None:
         self.recorder.write(topic, t_ns, message)
@@ -72,7 +73,8 @@ class StationRecorder:
         cfg = self.cfg
         if inputs.frame is not None:
             self.write(topics.MOCAP_FRAME, t, frame_to_dict(inputs.frame))
-        if inputs.operator is not Operator.NONE:
+        if inputs.operator is not self._operator:  # replay holds the last request, as the loop does
+            self._operator = inputs.operator
             self.event(t, inputs.operator.value, OPERATOR_SOURCE, topics.EventLevel.WARNING)
         self.write(topics.TRACKER, t, {"t_ns": t, "agents": {
             name: {"valid": track.tracked, "age_ms": track.age_ms, "position": _vec(track.position),

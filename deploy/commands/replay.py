@@ -1,0 +1,51 @@
+"""`cfswarm replay LOG [--verify] [--foxglove]`: re-run a flight's pipeline from its recorded inputs."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "replay"
+HELP = ("re-run a flight log's pipeline from its recorded inputs; --verify checks that GP states, actions and "
+        "setpoints are bit-identical and names the first divergence; --foxglove plays the log to Foxglove")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", help="a flight log (.mcap) written by cfswarm fly or dry-run")
+    parser.add_argument("--verify", action="store_true", help="compare every recorded output with the re-run")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="then play the log to a Foxglove WebSocket on 127.0.0.1 at real-time speed")
+    parser.add_argument("--port", type=int, default=8765, help="Foxglove WebSocket port (default 8765)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from cfswarm.deploy.station.replay import ReplayError, replay
+
+    try:
+        report = replay(args.log, verify=args.verify)
+    except ReplayError as error:
+        print(f"cfswarm replay: {error}", file=sys.stderr)
+        return 2
+    print(f"replayed {report.ticks} ticks, {report.steps} policy steps of {report.log_span_s:.1f} s in "
+          f"{report.wall_s:.2f} s ({report.speed:.0f}x real time)")
+    status = 0
+    if args.verify:
+        if report.divergence is not None:
+            print(f"NOT identical: {report.divergence}")
+            status = 1
+        elif not report.identical:
+            print(f"nothing to compare: the log holds no {[t for t, n in report.compared.items() if not n]}")
+            status = 1
+        else:
+            counts = ", ".join(f"{n} {topic}" for topic, n in report.compared.items())
+            print(f"bit-identical: {counts}")
+    if args.foxglove and status == 0:
+        from cfswarm.deploy.recording.playback import play_to_foxglove
+        from cfswarm.deploy.recording.reader import FlightLog
+
+        with FlightLog.open(args.log) as log:
+            played = play_to_foxglove(log, port=args.port, on_ready=lambda port: print(
+                f"Foxglove: open ws://127.0.0.1:{port} (waiting for a client; Ctrl-C to stop)"))
+        print(f"played {played.messages} messages in {played.wall_s:.1f} s")
+    return status

@@ -1,0 +1,190 @@
+"""Replay: feed a flight log's recorded inputs through the same Station and compare what comes out.
+
+The inputs are the tick clock (`/tracker`, one per tick), the frames the ticks consumed (`/mocap/frame`),
+the vehicles' telemetry (`/telemetry`, written when it changed) and the operator's requests (`/events`
+from "operator"); the configuration and seeds come from the log's run metadata. The outputs compared
+are the GP states, the actions and the setpoints, in their logged JSON form (floats by repr, so equal
+means bit-identical). The first difference is reported by topic, time, step, agent and field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cfswarm.deploy.config import ConfigError, parse_config
+from cfswarm.deploy.radio.base import Telemetry
+from cfswarm.deploy.recording import topics
+from cfswarm.deploy.recording.reader import FlightLog, FlightLogError
+from cfswarm.deploy.recording.recorder import encode_json
+from cfswarm.deploy.station.flight_log import OPERATOR_SOURCE, gp_state_dict, setpoint_dict
+from cfswarm.deploy.station.inputs import Operator, TickInput, telemetry_from_dict
+from cfswarm.deploy.station.loop import Seeds, Station, TickOutput
+from cfswarm.deploy.station.runner import make_policy
+from cfswarm.mocap.frame import frame_from_dict
+
+INPUT_TOPICS = (topics.TRACKER, topics.MOCAP_FRAME, topics.TELEMETRY, topics.EVENTS)
+CHECKED_TOPICS = (topics.GP_STATE, topics.ACTION, topics.SETPOINT)
+
+
+class ReplayError(RuntimeError):
+    """The log cannot be replayed; the message says why and what to do."""
+
+
+@dataclass(frozen=True)
+class Divergence:
+    topic: str
+    t_s: float  # since the first tick
+    step: int | None
+    agent: str | None
+    path: str  # where inside the message, e.g. "matrix_upper[17]"
+    recorded: object
+    replayed: object
+
+    def __str__(self) -> str:
+        where = f"{self.topic} at t = {self.t_s:.3f} s" + (f", step {self.step}" if self.step is not None else "")
+        who = f", agent {self.agent}" if self.agent else ""
+        return f"first divergence: {where}{who}, {self.path}: recorded {self.recorded!r}, replayed {self.replayed!r}"
+
+
+@dataclass
+class ReplayReport:
+    path: Path
+    ticks: int = 0
+    steps: int = 0
+    compared: dict[str, int] = field(default_factory=lambda: {topic: 0 for topic in CHECKED_TOPICS})
+    divergence: Divergence | None = None
+    log_span_s: float = 0.0
+    wall_s: float = 0.0
+
+    @property
+    def speed(self) -> float:
+        return self.log_span_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    @property
+    def identical(self) -> bool:
+        return self.divergence is None and all(self.compared.values())
+
+
+def _plain(message) -> object:
+    """A message as the log holds it: through the recorder's JSON encoding (NaN -> null)."""
+    return json.loads(encode_json(message))
+
+
+def _first_difference(recorded, replayed, path: str = "") -> tuple[str, object, object] | None:
+    if isinstance(recorded, dict) and isinstance(replayed, dict):
+        for key in sorted(set(recorded) | set(replayed)):
+            if key == "t_ns":
+                continue
+            if key not in recorded or key not in replayed:
+                return f"{path}{key}", recorded.get(key, "<absent>"), replayed.get(key, "<absent>")
+            found = _first_difference(recorded[key], replayed[key], f"{path}{key}.")
+            if found:
+                return found
+        return None
+    if isinstance(recorded, list) and isinstance(replayed, list):
+        if len(recorded) != len(replayed):
+            return f"{path.rstrip('.')} length", len(recorded), len(replayed)
+        for k, (a, b) in enumerate(zip(recorded, replayed)):
+            found = _first_difference(a, b, f"{path.rstrip('.')}[{k}].")
+            if found:
+                return found
+        return None
+    # JSON keeps the type of a number: 1.0 and 1 differ, as their bits do.
+    if type(recorded) is not type(replayed) or recorded != replayed:
+        return path.rstrip("."), recorded, replayed
+    return None
+
+
+def _outputs(station: Station, output: TickOutput) -> dict[str, dict]:
+    names, t = station.names, output.t_ns
+    produced: dict[str, dict] = {}
+    step = output.policy_step
+    if step is not None:
+        produced[topics.GP_STATE] = {"step": step.step, "agents": {
+            names[i]: gp_state_dict(step.beliefs, i) for i in range(len(names))}}
+        produced[topics.ACTION] = {"step": step.step, "agents": {
+            names[i]: step.actions[i].tolist() for i in range(len(names)) if step.readings.measured[i]}}
+    if output.setpoints:
+        produced[topics.SETPOINT] = {"agents": {names[s.agent]: setpoint_dict(s) for s in output.setpoints}}
+    return {topic: _plain({"t_ns": t, **message}) for topic, message in produced.items()}
+
+
+def _load(path: Path):
+    try:
+        log = FlightLog.open(path)
+    except FlightLogError as error:
+        raise ReplayError(str(error)) from None
+    try:
+        run = log.run_info()
+        cfg = parse_config(run.config, f"{path} (recorded configuration)")
+        seeds = Seeds(sensor=run.seeds["sensor"], policy=run.seeds["policy"])
+    except (FlightLogError, KeyError) as error:
+        log.close()
+        raise ReplayError(f"{path}: no replayable run metadata ({error}); was it written by `cfswarm fly`/`dry-run`?") from None
+    except ConfigError as error:
+        log.close()
+        raise ReplayError(f"{path}: the recorded configuration no longer validates:\n{error}") from None
+    return log, cfg, seeds
+
+
+def replay(path: str | Path, verify: bool = True) -> ReplayReport:
+    """Re-run the pipeline on a log's inputs; with `verify`, stop at the first output that differs."""
+    path = Path(path)
+    log, cfg, seeds = _load(path)
+    report = ReplayReport(path)
+    started = time.perf_counter()
+    with log:
+        by_time: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+        try:
+            for message in log.messages(INPUT_TOPICS + (CHECKED_TOPICS if verify else ())):
+                by_time[message.log_time_ns][message.topic].append(message.data)
+        except FlightLogError as error:
+            raise ReplayError(str(error)) from None
+    policy, spec = make_policy(cfg, seeds.policy)
+    station = Station(cfg, policy, seeds, spec)
+    names = station.names
+    telemetry = [Telemetry(t_ns=0, connected=False) for _ in names]
+    operator = Operator.NONE
+    first = None
+    for t in sorted(by_time):
+        messages = by_time[t]
+        for item in messages.get(topics.TELEMETRY, ()):
+            telemetry[names.index(item["agent"])] = telemetry_from_dict(item["telemetry"])
+        for event in messages.get(topics.EVENTS, ()):
+            if event.name == OPERATOR_SOURCE:
+                operator = Operator(event.message)
+        if topics.TRACKER not in messages:
+            continue
+        first = t if first is None else first
+        frames = messages.get(topics.MOCAP_FRAME, ())
+        frame = frame_from_dict(frames[0]) if frames else None
+        output = station.tick(TickInput(t, frame, tuple(telemetry), operator))
+        report.ticks += 1
+        report.steps += output.policy_step is not None
+        if not verify:
+            continue
+        produced = _outputs(station, output)
+        for topic in CHECKED_TOPICS:
+            recorded = messages.get(topic, [None])[0]
+            replayed = produced.get(topic)
+            if recorded is None and replayed is None:
+                continue
+            report.compared[topic] += 1
+            difference = _first_difference(recorded or {}, replayed or {})
+            if difference is not None:
+                agent = difference[0].split(".")[1] if difference[0].startswith("agents.") else None
+                step = (recorded or replayed).get("step")
+                report.divergence = Divergence(topic, (t - first) / 1e9, step, agent, *difference)
+                report.wall_s = time.perf_counter() - started
+                report.log_span_s = (t - first) / 1e9
+                return report
+    report.wall_s = time.perf_counter() - started
+    report.log_span_s = 0.0 if first is None else (max(by_time) - first) / 1e9
+    if report.ticks == 0:
+        raise ReplayError(f"{path} holds no ticks (no {topics.TRACKER} messages): nothing to replay")
+    return report
