@@ -7,12 +7,14 @@ corrupt is refused with a FlightLogError that names the file and suggests `cfswa
 
 from __future__ import annotations
 
+import base64
 import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
+import numpy as np
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -29,9 +31,21 @@ class FlightLogError(RuntimeError):
     """A flight log that cannot be read; the message names the file and what to do."""
 
 
+def decode_json(data: bytes) -> Any:
+    """A JSON channel's message, with recorder.encode_json's packed arrays back as (read-only) numpy arrays."""
+    return json.loads(data, object_hook=_unpack_array)
+
+
+def _unpack_array(value: dict) -> Any:
+    if value.keys() == recorder.PACKED_ARRAY_KEYS:
+        raw = base64.b64decode(value["base64"])
+        return np.frombuffer(raw, dtype=np.dtype(value["dtype"])).reshape(value["shape"])
+    return value
+
+
 class _JsonDecoderFactory(DecoderFactory):
     def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[bytes], Any] | None:
-        return json.loads if message_encoding == "json" else None
+        return decode_json if message_encoding == "json" else None
 
 
 @dataclass(frozen=True)

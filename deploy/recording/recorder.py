@@ -13,6 +13,7 @@ mutated after it is written: ownership passes to the recorder.
 
 from __future__ import annotations
 
+import base64
 import json
 import logging
 import math
@@ -72,29 +73,45 @@ class RecorderStats:
 
 
 def encode_json(message: Any) -> bytes:
-    """Strict JSON, floats by repr() (bit-exact), numpy values as plain numbers, non-finite numbers as null."""
+    """Strict JSON for a JSON channel.
+
+    Python floats are written by repr() (bit-exact); numpy scalars become plain numbers; a numpy array
+    becomes a packed array {"dtype", "shape", "base64"} of its raw bytes (bit-exact, and about 100x faster
+    to write than a list of numbers: a 30-agent GP state as lists would hold the GIL for ~20 ms);
+    a non-finite float outside an array becomes null (JSON has no NaN). reader.decode_json undoes it.
+    """
     try:
         return json.dumps(message, allow_nan=False, separators=(",", ":"), default=_numpy_default).encode()
     except ValueError:  # a NaN or an infinity somewhere: rare, so only then walk the message
-        return json.dumps(_finite(message), allow_nan=False, separators=(",", ":")).encode()
+        return json.dumps(_finite(message), allow_nan=False, separators=(",", ":"), default=_numpy_default).encode()
+
+
+PACKED_ARRAY_KEYS = frozenset(("dtype", "shape", "base64"))
+
+
+def pack_array(array: np.ndarray) -> dict:
+    return {"dtype": array.dtype.str, "shape": list(array.shape),
+            "base64": base64.b64encode(np.ascontiguousarray(array).tobytes()).decode()}
 
 
 def _numpy_default(value: Any) -> Any:
-    if isinstance(value, (np.ndarray, np.generic)):
-        return value.tolist()
+    if isinstance(value, np.ndarray):
+        return pack_array(value)
+    if isinstance(value, np.generic):
+        return value.item()
     raise TypeError(f"{type(value).__name__} is not JSON serializable")
 
 
 def _finite(value: Any) -> Any:
-    if isinstance(value, (np.ndarray, np.generic)):
-        value = value.tolist()
+    if isinstance(value, np.generic):
+        value = value.item()
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
         return {k: _finite(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_finite(v) for v in value]
-    return value
+    return value  # numpy arrays stay whole: their bytes carry NaN exactly
 
 
 class _Stop:
@@ -250,9 +267,6 @@ class Recorder:
                         self._written += 1
                 except Exception as error:  # a bad message must not stop the recording of the others
                     self._count_error(f"{channel.topic()}: {error}")
-                # Hand the GIL back: the loop thread would otherwise wait up to the 5 ms switch interval
-                # for it while this thread works through a backlog.
-                time.sleep(0)
             if time.monotonic() >= next_flush:
                 self._report_drops(last_t_ns)
                 self._writer.flush()

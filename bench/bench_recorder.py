@@ -1,0 +1,130 @@
+"""Flight recorder: write throughput of realistic ticks, the loop's cost to enqueue, and tick latency with
+the recorder on and off in one run.
+
+A tick is what the loop records at mocap rate for N agents (/mocap/frame, /tf, /poses, /tracker, /setpoint)
+plus, every policy step, sensor draws, consensus messages, observation inputs, actions, GP states, the scene,
+telemetry and two 32x32 GP grids per agent (deploy/recording/synthetic.py).
+
+Figures printed:
+- throughput: ticks/s and messages/s through the Recorder until the file is closed, the multiple of
+  real time (log seconds written per wall second) at 100 Hz mocap, and the CPU time (both threads) per
+  log second, i.e. the share of one core that recording costs a flight at real time;
+- enqueue: the loop thread's cost of Recorder.write for one tick's records, per tick (mean, p99);
+- latency: a 100 Hz tick (build the tick's records, then write them when the recorder is on) measured from
+  its deadline to its end, p50 and p99, recorder off and on, and the on/off ratio.
+Timings on a shared 2-core machine are noisy: compare the ratios, rerun for the absolute figures.
+
+Usage: python bench/bench_recorder.py [--agents 3 10 30] [--ticks 1000] [--latency-s 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cfswarm.deploy.recording.recorder import Recorder
+from cfswarm.deploy.recording.synthetic import SyntheticFlight, SyntheticMission, run_info
+
+
+def _ticks(mission: SyntheticMission) -> list[list]:
+    return list(SyntheticFlight(mission).records())
+
+
+def throughput(agents: int, ticks: int, folder: Path) -> dict:
+    mission = SyntheticMission(agents=agents, ticks=ticks)
+    records = _ticks(mission)
+    count = sum(len(r) for r in records)
+    path = folder / f"throughput_{agents}.mcap"
+    enqueue_ns = []
+    cpu_start = time.process_time()
+    start = time.perf_counter()
+    with Recorder(path, run_info(mission), queue_size=count + 10) as recorder:
+        for tick in records:
+            t0 = time.perf_counter_ns()
+            for topic, t_ns, message in tick:
+                recorder.write(topic, t_ns, message)
+            enqueue_ns.append(time.perf_counter_ns() - t0)
+    wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start  # both threads; robust to other load on the machine, unlike wall
+    stats = recorder.stats()
+    assert stats.dropped == 0 and stats.errors == 0, stats
+    log_s = ticks / mission.mocap_hz
+    return {
+        "agents": agents,
+        "messages": count,
+        "msg_per_s": count / wall,
+        "ticks_per_s": ticks / wall,
+        "x_real_time": log_s / wall,
+        "cpu_share_at_real_time": cpu / log_s,
+        "mb_per_log_s": path.stat().st_size / 1e6 / log_s,
+        "enqueue_us_mean": statistics.fmean(enqueue_ns) / 1e3,
+        "enqueue_us_p99": float(np.percentile(enqueue_ns, 99)) / 1e3,
+    }
+
+
+def _latency_run(mission: SyntheticMission, seconds: float, recorder: Recorder | None) -> np.ndarray:
+    flight = SyntheticFlight(mission)
+    period = 1.0 / mission.mocap_hz
+    latencies = []
+    deadline = time.monotonic() + period
+    for tick in range(int(seconds * mission.mocap_hz)):
+        delay = deadline - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        records = flight.tick(tick % mission.ticks)
+        if recorder is not None:
+            for topic, t_ns, message in records:
+                recorder.write(topic, t_ns, message)
+        latencies.append(time.monotonic() - deadline)
+        deadline += period
+    return np.array(latencies) * 1e3
+
+
+def latency(agents: int, seconds: float, folder: Path) -> dict:
+    mission = SyntheticMission(agents=agents, ticks=10_000)
+    _latency_run(mission, 0.3, None)  # warm-up: imports, allocator
+    off = _latency_run(mission, seconds, None)
+    with Recorder(folder / f"latency_{agents}.mcap", run_info(mission)) as recorder:
+        on = _latency_run(mission, seconds, recorder)
+    off_again = _latency_run(mission, seconds, None)  # a second baseline shows the noise of the machine
+    return {
+        "agents": agents,
+        "off_p50_ms": float(np.percentile(off, 50)), "off_p99_ms": float(np.percentile(off, 99)),
+        "on_p50_ms": float(np.percentile(on, 50)), "on_p99_ms": float(np.percentile(on, 99)),
+        "off2_p99_ms": float(np.percentile(off_again, 99)),
+        "ratio_p50": float(np.percentile(on, 50) / np.percentile(off, 50)),
+        "ratio_p99": float(np.percentile(on, 99) / np.percentile(off, 99)),
+        "dropped": recorder.stats().dropped,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, nargs="+", default=[3, 10, 30])
+    parser.add_argument("--ticks", type=int, default=1000)
+    parser.add_argument("--latency-s", type=float, default=3.0)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        print("throughput (records built beforehand; until the file is closed)")
+        for agents in args.agents:
+            r = throughput(agents, args.ticks, folder)
+            print(f"  N={r['agents']:>2}: {r['ticks_per_s']:8.0f} ticks/s  {r['msg_per_s']:8.0f} msg/s  "
+                  f"{r['x_real_time']:6.1f}x real time at 100 Hz  CPU {100 * r['cpu_share_at_real_time']:.1f}% of a core "
+                  f"at real time  {r['mb_per_log_s']:.2f} MB per log second  "
+                  f"enqueue per tick {r['enqueue_us_mean']:.0f} us mean, {r['enqueue_us_p99']:.0f} us p99")
+        print("tick latency at 100 Hz, deadline to end of tick (build records [+ write them])")
+        for agents in args.agents:
+            r = latency(agents, args.latency_s, folder)
+            print(f"  N={r['agents']:>2}: off p50 {r['off_p50_ms']:.3f} p99 {r['off_p99_ms']:.3f} ms | "
+                  f"on p50 {r['on_p50_ms']:.3f} p99 {r['on_p99_ms']:.3f} ms | second off p99 {r['off2_p99_ms']:.3f} ms"
+                  f" | on/off p50 {r['ratio_p50']:.2f} p99 {r['ratio_p99']:.2f} | dropped {r['dropped']}")
+
+
+if __name__ == "__main__":
+    main()
