@@ -1,7 +1,7 @@
 """The interim demo: a virtual swarm flown through cflib and the cflib backend, start to landing.
 
 Three virtual Crazyflies come up on loopback; the backend connects them in parallel, feeds each one's
-true position to its estimator as extpos (standing in for the mocap, which a later stage serves over
+true pose to its estimator as extpose (standing in for the mocap, which a later stage serves over
 NatNet), resets the estimators, arms, takes off, flies a square with the high-level commander,
 streams velocity setpoints, lands, and reports what the Crazyflies' own logs said.
 The emergency-stop keep-alive is fed throughout, so a hung demo stops the vehicles.
@@ -41,7 +41,7 @@ class VehicleReport:
     uri: str
     corners_error_m: list[float] = field(default_factory=list)  # estimate vs commanded, per square corner
     max_height_m: float = 0.0
-    velocity_distance_m: float = 0.0
+    velocity_path_m: float = 0.0  # path length flown under streamed velocity setpoints
     battery_start_v: float | None = None
     battery_end_v: float | None = None
     latency_ms: float | None = None
@@ -95,7 +95,7 @@ def run_demo(plan: DemoPlan, say: Callable[[str], None] = print) -> DemoReport:
     with VirtualSwarm(count=plan.count, base_port=plan.base_port, host="127.0.0.1") as virtual:
         say(f"virtual swarm up: {', '.join(virtual.uris)}")
         config = CflibLinkConfig(toc_cache_dir=plan.toc_cache_dir)
-        with CflibSwarm(list(virtual.uris), config=config) as swarm:
+        with CflibSwarm(list(virtual.uris), names=virtual.body_names, config=config) as swarm:
             began = time.monotonic()
             swarm.connect_all(timeout_s=15.0)
             connect_s = time.monotonic() - began
@@ -110,7 +110,7 @@ def _fly(plan: DemoPlan, virtual, swarm: CflibSwarm, connect_s: float, say: Call
 
     def feed_poses() -> None:
         for link, vehicle in zip(swarm, vehicles):
-            link.send_pose(tuple(vehicle.true_position), None)
+            link.send_pose(vehicle.true_position, vehicle.true_quaternion)
 
     streamer = PeriodicSender([
         PeriodicTask("extpos", POSE_PERIOD_S, feed_poses),
@@ -144,19 +144,21 @@ def _fly(plan: DemoPlan, virtual, swarm: CflibSwarm, connect_s: float, say: Call
                 report.max_height_m = max(report.max_height_m, telemetry.position[2] - start[2])
             say(f"square corner {corner_index + 1}/4 reached")
 
-        before = [t.position for t in swarm.telemetry()]
+        previous = [t.position for t in swarm.telemetry()]
         streamed_from = time.monotonic()
         while (elapsed := time.monotonic() - streamed_from) < plan.velocity_s:
-            angle = 2 * math.pi * elapsed / plan.velocity_s
+            angle = 2 * math.pi * elapsed / plan.velocity_s  # one circle
             v = (plan.velocity_mps * math.cos(angle), plan.velocity_mps * math.sin(angle), 0.0)
             command.velocities = [v] * len(swarm)
             time.sleep(SETPOINT_PERIOD_S)
+            current = [t.position for t in swarm.telemetry()]
+            for report, a, b in zip(reports, previous, current):
+                report.velocity_path_m += _distance(a, b)
+            previous = current
         command.velocities = [(0.0, 0.0, 0.0)] * len(swarm)
         time.sleep(0.5)
         command.velocities = None
-        for report, a, b in zip(reports, before, (t.position for t in swarm.telemetry())):
-            report.velocity_distance_m = _distance(a, b)
-        say(f"streamed velocity setpoints for {plan.velocity_s} s")
+        say(f"streamed velocity setpoints (a {plan.velocity_mps} m/s circle) for {plan.velocity_s} s")
 
         for link, start in zip(swarm, starts):
             link.land(2.0, height_m=start[2])
@@ -168,6 +170,7 @@ def _fly(plan: DemoPlan, virtual, swarm: CflibSwarm, connect_s: float, say: Call
             report.battery_end_v = telemetry.battery_v
             report.latency_ms = telemetry.link_latency_ms
             report.estimate_error_m = _distance(telemetry.position, tuple(vehicle.true_position))
+    say("keep-alive stopped: the Crazyflies' emergency-stop watchdog now locks them, as on hardware")
     return DemoReport(connect_s, estimator_s, reports, list(streamer.errors))
 
 
@@ -175,22 +178,23 @@ def print_report(report: DemoReport) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"fly-demo: connected in {report.connect_s:.2f} s, estimators in {report.estimator_s:.2f} s")
-    for column in ("vehicle", "uri", "square corners err (cm)", "max height (m)", "velocity leg (m)",
-                   "battery (V)", "latency p95 (ms)", "estimate vs truth (cm)", "landed"):
-        table.add_column(column)
+    table = Table(title=f"fly-demo: connected in {report.connect_s:.2f} s, estimators converged in "
+                        f"{report.estimator_s:.2f} s")
+    for column in ("vehicle", "port", "square err\nmax (cm)", "height\n(m)", "circle\npath (m)",
+                   "battery (V)\nstart/end", "latency\np95 (ms)", "estimate vs\ntruth (cm)", "landed"):
+        table.add_column(column, justify="right")
     for v in report.vehicles:
         table.add_row(
-            v.name, v.uri,
-            " ".join(f"{100 * e:.1f}" for e in v.corners_error_m),
+            v.name, v.uri.rsplit(":", 1)[-1],
+            f"{100 * max(v.corners_error_m):.1f}" if v.corners_error_m else "-",
             f"{v.max_height_m:.2f}",
-            f"{v.velocity_distance_m:.2f}",
-            f"{v.battery_start_v:.2f} -> {v.battery_end_v:.2f}" if v.battery_start_v and v.battery_end_v else "-",
+            f"{v.velocity_path_m:.2f}",
+            f"{v.battery_start_v:.2f}/{v.battery_end_v:.2f}" if v.battery_start_v and v.battery_end_v else "-",
             f"{v.latency_ms:.1f}" if v.latency_ms is not None else "-",
             f"{100 * v.estimate_error_m:.1f}" if v.estimate_error_m is not None else "-",
             "yes" if v.landed else "NO",
         )
-    console = Console()
+    console = Console(width=max(100, Console().width))
     console.print(table)
     for error in report.stream_errors:
         console.print(f"[red]streaming error: {error}")

@@ -9,8 +9,6 @@ flight); tests that need virtual-only fault injection or the true state skip wit
 from __future__ import annotations
 
 import os
-import random
-import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,31 +40,6 @@ def hardware_uris() -> list[str]:
     return [uri.strip() for uri in raw.split(",") if uri.strip()]
 
 
-def free_base_port(count: int) -> int:
-    """A base port with `count` consecutive free UDP ports on 127.0.0.1.
-
-    pytest-xdist workers draw from disjoint ranges so that two workers never race for the same ports.
-    """
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    index = int(worker[2:]) if worker[2:].isdigit() else 0
-    low = 20000 + 4000 * (index % 8)
-    for _ in range(200):
-        base = random.randrange(low, low + 4000 - count)
-        sockets = []
-        try:
-            for port in range(base, base + count):
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                sockets.append(sock)
-                sock.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for sock in sockets:
-                sock.close()
-    raise RuntimeError(f"no {count} consecutive free UDP ports on 127.0.0.1")
-
-
 @dataclass
 class Rig:
     """The Crazyflies a test flies: virtual (with their truth and faults) or real."""
@@ -89,11 +62,10 @@ class Rig:
 
 
 def start_virtual(count: int, **kwargs):
+    """Virtual Crazyflies on ports the OS picks (base_port 0), so tests can run side by side."""
     from cfswarm.deploy.virtual import VirtualSwarm
 
-    swarm = VirtualSwarm(count=count, base_port=free_base_port(count), host="127.0.0.1", **kwargs)
-    swarm.start()
-    return swarm
+    return VirtualSwarm(count=count, base_port=0, host="127.0.0.1", **kwargs).start()
 
 
 @pytest.fixture
@@ -133,8 +105,8 @@ def link_config(toc_cache) -> CflibLinkConfig:
 
 
 def start_pose_feed(rig: Rig, links: list[CflibLink]) -> PeriodicSender | None:
-    """On a virtual rig, plays the mocap: each vehicle's true pose to its estimator at 100 Hz, from one
-    thread. On hardware the lab's positioning system does this, so nothing is started."""
+    """On a virtual rig, plays the mocap: each vehicle's true pose (extpose) to its estimator at 100 Hz,
+    from one thread. On hardware the lab's positioning system does this, so nothing is started."""
     if not rig.is_virtual:
         return None
     vehicles = rig.virtual.crazyflies
@@ -142,7 +114,7 @@ def start_pose_feed(rig: Rig, links: list[CflibLink]) -> PeriodicSender | None:
     def send_all() -> None:
         for link, vehicle in zip(links, vehicles):
             if link.is_connected:
-                link.send_pose(tuple(vehicle.true_position), None)
+                link.send_pose(vehicle.true_position, vehicle.true_quaternion)
 
     return PeriodicSender([PeriodicTask("pose", 1.0 / POSE_RATE_HZ, send_all)], thread_name="test-pose-feed").start()
 
