@@ -189,14 +189,19 @@ class GridProjector:
         lead = gram.shape[:-2]
         table = np.zeros(lead + (self._k * self._k, self._k * self._k))
         table[..., self._rows, self._cols] = gram
-        return post.c[..., None, None] * (self._v2 @ table @ self._u2.T)
+        var = self._v2 @ table @ self._u2.T
+        var *= post.c[..., None, None]
+        return var
 
     def maps(self, post: Posterior, var_mode: str = "paper") -> tuple[np.ndarray, np.ndarray]:
         """Mean and std maps (..., H, W) of every state."""
-        var = self.model_variance(post)
+        std = self.model_variance(post)
         if var_mode == "paper":
-            var = var + self.residual
-        return self.mean(post), np.sqrt(np.maximum(var, 0.0))
+            std += self.residual
+        # in place: these arrays are the largest of a step, and fresh ones cost page faults
+        np.maximum(std, 0.0, out=std)
+        np.sqrt(std, out=std)
+        return self.mean(post), std
 
 
 @functools.lru_cache(maxsize=16)
