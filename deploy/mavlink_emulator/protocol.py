@@ -47,7 +47,7 @@ _VISION_FRAMES = (mavlink.MAV_FRAME_LOCAL_FRD, mavlink.MAV_FRAME_LOCAL_NED)
 @dataclass(frozen=True)
 class AutopilotParams:
     offboard_loss_timeout_s: float = 1.0  # COM_OF_LOSS_T
-    position_timeout_s: float = 1.0  # local position invalid this long after the last mocap pose
+    position_timeout_s: float = 5.0  # EKF2_NOAID_TOUT: dead reckoning this long after the last mocap pose
     auto_disarm_s: float = 10.0  # COM_DISARM_PRFLT
     position_gain: float = 1.5  # 1/s, position error -> velocity
     land_speed_m_s: float = 0.7  # MPC_LAND_SPEED

@@ -1,0 +1,57 @@
+"""`cfswarm mavlink-emulator` as a process: serves its vehicles, reports them, refuses bad options."""
+
+import socket
+import subprocess
+import sys
+
+from cfswarm.deploy.radio.mavlink_link import MavlinkLink
+
+
+def _free_port_pair() -> int:
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
+            a.bind(("127.0.0.1", 0))
+            port = a.getsockname()[1]
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+                try:
+                    b.bind(("127.0.0.1", port + 1))
+                except OSError:
+                    continue
+            return port
+    raise RuntimeError("no two free consecutive UDP ports")
+
+
+def test_command_serves_signed_vehicles(tmp_path):
+    key_file = tmp_path / "swarm.keys"
+    key_file.write_text(bytes(range(32)).hex() + "\n" + bytes(range(32, 64)).hex() + "\n")
+    port = _free_port_pair()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cfswarm", "mavlink-emulator", "--count", "2", "--base-port", str(port),
+         "--signing-key-file", str(key_file), "--duration", "20"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = process.stdout.readline()
+        assert first.strip() == f"system 1: udpout:127.0.0.1:{port} (signed)"
+        assert process.stdout.readline().strip() == f"system 2: udpout:127.0.0.1:{port + 1} (signed)"
+        link = MavlinkLink("mav2", f"udpout:127.0.0.1:{port + 1}", 2, signing_key=bytes(range(32, 64)))
+        try:
+            link.connect(5.0)
+            assert link.telemetry().flight_mode == "POSCTL"
+        finally:
+            link.close()
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+
+
+def test_command_refuses_bad_options(tmp_path):
+    bad = tmp_path / "one.key"
+    bad.write_text("00" * 32 + "\n" + "11" * 32 + "\n")
+    for args, message in (
+        (["--count", "3", "--base-port", "0", "--signing-key-file", str(bad)], "holds 2 keys for 3 vehicles"),
+        (["--count", "1", "--host", "192.0.2.1"], "loopback only"),
+        (["--count", "1", "--faults", "uplink_loss=2"], "probability"),
+    ):
+        result = subprocess.run([sys.executable, "-m", "cfswarm", "mavlink-emulator", *args, "--duration", "0.1"],
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2 and message in result.stderr, result.stderr

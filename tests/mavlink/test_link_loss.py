@@ -1,0 +1,77 @@
+"""Link loss of one vehicle among several, swarm connection, and what each failure says."""
+
+import time
+
+import pytest
+
+from cfswarm.deploy.mavlink_emulator import FaultConfig
+from cfswarm.deploy.radio.base import LinkError
+from cfswarm.deploy.radio.mavlink_link import MavlinkLink, MavlinkSwarm
+
+
+def test_outage_of_one_vehicle_is_detected_and_recovers(start_emulator, open_link, wait_until):
+    emulator = start_emulator(3)
+    links = [open_link(emulator, i, link_timeout_s=1.0) for i in range(3)]
+    assert wait_until(lambda: all(link.telemetry().connected for link in links), 2.0)
+    emulator.set_faults(1, FaultConfig(outage=True))
+    lost_at = time.monotonic()
+    assert wait_until(lambda: not links[1].telemetry().connected, 3.0)
+    assert time.monotonic() - lost_at >= 0.9  # no false alarm before the configured timeout
+    assert links[0].telemetry().connected and links[2].telemetry().connected
+    emulator.set_faults(1, FaultConfig())
+    assert wait_until(lambda: links[1].telemetry().connected, 3.0)
+
+
+def test_latency_shows_in_link_latency(start_emulator, open_link, wait_until):
+    emulator = start_emulator(2, faults=[FaultConfig(uplink_latency_ms=40.0, downlink_latency_ms=40.0), FaultConfig()])
+    slow, fast = open_link(emulator, 0), open_link(emulator, 1)
+    assert wait_until(lambda: slow.telemetry().link_latency_ms is not None
+                      and fast.telemetry().link_latency_ms is not None, 3.0)
+    assert slow.telemetry().link_latency_ms > 30.0  # half the round trip: about 40 ms
+    assert fast.telemetry().link_latency_ms < 30.0
+
+
+def test_commands_get_through_a_lossy_link(start_emulator, open_link, mocap_feed, wait_until):
+    emulator = start_emulator(1, faults=FaultConfig(uplink_loss=0.3, downlink_loss=0.3), seed=3)
+    link = open_link(emulator, command_retries=10)
+    mocap_feed([(link, emulator.vehicles[0])])
+    assert wait_until(lambda: emulator.vehicles[0].counters.poses_fused > 5, 3.0)
+    for _ in range(3):
+        link.arm()
+        link.disarm()
+    assert emulator.vehicles[0].link.dropped_up > 0 and emulator.vehicles[0].link.dropped_down > 0
+
+
+def test_swarm_connects_in_parallel(start_emulator):
+    emulator = start_emulator(6)
+    swarm = MavlinkSwarm([MavlinkLink(f"mav{i + 1}", url, i + 1) for i, url in enumerate(emulator.urls)])
+    try:
+        start = time.monotonic()
+        swarm.connect_all(5.0)
+        assert time.monotonic() - start < 3.0  # in parallel, not 6 x a heartbeat wait
+        assert all(link.telemetry().connected for link in swarm.links)
+    finally:
+        swarm.close_all()
+
+
+def test_swarm_names_every_vehicle_that_failed(start_emulator):
+    emulator = start_emulator(2)
+    links = [MavlinkLink("good", emulator.urls[0], 1), MavlinkLink("wrong-id", emulator.urls[1], 7)]
+    swarm = MavlinkSwarm(links)
+    with pytest.raises(LinkError, match=r"1 of 2 MAVLink vehicles did not connect") as error:
+        swarm.connect_all(1.5)
+    assert "wrong-id" in str(error.value) and "heard system ids [2] but not 7" in str(error.value)
+    assert all(link._conn is None for link in links)  # closed again
+
+
+def test_bad_configuration_is_refused_up_front():
+    with pytest.raises(ValueError, match="flavour"):
+        MavlinkLink("x", "udpout:127.0.0.1:1", 1, flavour="betaflight")
+    with pytest.raises(ValueError, match="system id"):
+        MavlinkLink("x", "udpout:127.0.0.1:1", 0)
+    with pytest.raises(ValueError, match="32 bytes"):
+        MavlinkLink("x", "udpout:127.0.0.1:1", 1, signing_key=b"short")
+    with pytest.raises(ValueError, match="unique"):
+        MavlinkSwarm([MavlinkLink("a", "udpout:127.0.0.1:1", 1), MavlinkLink("a", "udpout:127.0.0.1:2", 2)])
+    with pytest.raises(LinkError, match="cannot open MAVLink URL"):
+        MavlinkLink("x", "udpout:127.0.0.1", 1).connect(0.1)
