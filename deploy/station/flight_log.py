@@ -31,8 +31,9 @@ def _vec(values) -> list | None:
 
 def gp_state_dict(beliefs, i: int) -> dict:
     rows, cols = np.triu_indices(beliefs.matrices.shape[-1])
-    return {"samples": int(beliefs.samples[i]), "matrix_upper": beliefs.matrices[i][rows, cols].tolist(),
-            "vector": beliefs.vectors[i].tolist()}
+    # numpy arrays travel as packed raw bytes (recorder.encode_json): bit-exact and cheap to write.
+    return {"samples": int(beliefs.samples[i]), "matrix_upper": beliefs.matrices[i][rows, cols],
+            "vector": beliefs.vectors[i].copy()}
 
 
 def setpoint_dict(setpoint) -> dict:

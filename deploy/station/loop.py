@@ -16,7 +16,8 @@ import numpy as np
 
 from cfswarm.consensus.grid import MapGrid
 from cfswarm.deploy.config import FlightConfig
-from cfswarm.deploy.radio.base import LinkError, VehicleLink
+from cfswarm.deploy.pose_forwarding import PoseForwarder
+from cfswarm.deploy.radio.base import VehicleLink
 from cfswarm.deploy.station.belief import Beliefs, CommGraph, ConsensusNodes, build_graph
 from cfswarm.deploy.station.command import VelocityCommand, map_actions
 from cfswarm.deploy.station.inputs import TickInput, telemetry_age_s
@@ -116,6 +117,8 @@ class Station:
         self.d_comm = cfg.mission.d_comm_m / cfg.workspace.half_size_m
         self.links = list(links) if links is not None else None
         self.streamer = SetpointStreamer(self.links) if self.links is not None else None
+        self.pose_forwarder = (PoseForwarder(dict(zip(self.names, self.links)), self.tracker)
+                               if self.links is not None else None)
         self.recorder = recorder
         self.state = StationState(n)
         self.stream_period_ns = round(1e9 / cfg.mission.setpoint_rate_hz)
@@ -125,8 +128,9 @@ class Station:
         """tracker -> pose forwarding -> health -> [sensor -> graph -> consensus -> observation -> policy
         -> command] on policy steps -> safety filter -> setpoint streaming -> recorder."""
         t = inputs.t_ns
-        tracks = self.track(inputs)
-        events = self.forward_poses(inputs, tracks)
+        tracks, updated = self.track(inputs)
+        self.forward_poses(updated)
+        events: list[str] = []
         verdicts, changes, phase = self.supervise(inputs, tracks)
         events += [f"{self.names[c.agent]}: {c.old.value} -> {c.new.value} ({c.reason})" for c in changes]
         step = None
@@ -158,24 +162,15 @@ class Station:
         return self.supervisor.modes
 
     # -- stages -----------------------------------------------------------------------------------
-    def track(self, inputs: TickInput) -> dict[str, AgentTrack]:
-        if inputs.frame is not None:
-            self.tracker.update(inputs.frame)
-        return self.tracker.tracks(inputs.t_ns)
+    def track(self, inputs: TickInput) -> tuple[dict[str, AgentTrack], list[str]]:
+        """The tracker's view of every agent at this tick, and the agents this frame gave a valid pose."""
+        updated = self.tracker.update(inputs.frame) if inputs.frame is not None else []
+        return self.tracker.tracks(inputs.t_ns), updated
 
-    def forward_poses(self, inputs: TickInput, tracks: dict[str, AgentTrack]) -> list[str]:
-        """External pose to every tracked Crazyflie at the mocap rate: its onboard estimator needs it."""
-        if self.links is None or inputs.frame is None:
-            return []
-        problems = []
-        for link, name, telemetry in zip(self.links, self.names, inputs.telemetry):
-            track = tracks[name]
-            if track.tracked and track.t_ns == inputs.frame.t_ns and telemetry.connected:
-                try:
-                    link.send_pose(track.position, track.quaternion)
-                except (LinkError, OSError) as error:
-                    problems.append(f"{name}: pose not forwarded: {error}")
-        return problems
+    def forward_poses(self, updated: list[str]) -> None:
+        """External pose to every Crazyflie this frame tracked, at the mocap rate: its estimator needs it."""
+        if self.pose_forwarder is not None and updated:
+            self.pose_forwarder.forward(updated)
 
     def supervise(self, inputs: TickInput, tracks: dict[str, AgentTrack]):
         """Health verdicts, then each agent's mode on the schedule (first tick: takeoff)."""

@@ -9,17 +9,18 @@ means bit-identical). The first difference is reported by topic, time, step, age
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from cfswarm.deploy.config import ConfigError, parse_config
 from cfswarm.deploy.radio.base import Telemetry
 from cfswarm.deploy.recording import topics
-from cfswarm.deploy.recording.reader import FlightLog, FlightLogError
+from cfswarm.deploy.recording.reader import FlightLog, FlightLogError, decode_json
 from cfswarm.deploy.recording.recorder import encode_json
 from cfswarm.deploy.station.flight_log import OPERATOR_SOURCE, gp_state_dict, setpoint_dict
 from cfswarm.deploy.station.inputs import Operator, TickInput, telemetry_from_dict
@@ -71,8 +72,8 @@ class ReplayReport:
 
 
 def _plain(message) -> object:
-    """A message as the log holds it: through the recorder's JSON encoding (NaN -> null)."""
-    return json.loads(encode_json(message))
+    """A message as the log gives it back: through the recorder's JSON encoding and the reader's decoding."""
+    return decode_json(encode_json(message))
 
 
 def _first_difference(recorded, replayed, path: str = "") -> tuple[str, object, object] | None:
@@ -93,6 +94,15 @@ def _first_difference(recorded, replayed, path: str = "") -> tuple[str, object, 
             found = _first_difference(a, b, f"{path.rstrip('.')}[{k}].")
             if found:
                 return found
+        return None
+    if isinstance(recorded, np.ndarray) or isinstance(replayed, np.ndarray):
+        a, b = np.asarray(recorded), np.asarray(replayed)
+        if a.dtype != b.dtype or a.shape != b.shape:
+            return f"{path.rstrip('.')} dtype/shape", f"{a.dtype}{a.shape}", f"{b.dtype}{b.shape}"
+        if a.tobytes() != b.tobytes():  # bits, so that NaN equals NaN and -0.0 differs from 0.0
+            k = int(np.flatnonzero(a.view(np.uint8).reshape(a.size, -1) != b.view(np.uint8).reshape(b.size, -1))[0]
+                    // a.itemsize) if a.size else 0
+            return f"{path.rstrip('.')}[{k}]", a.flat[k].item(), b.flat[k].item()
         return None
     # JSON keeps the type of a number: 1.0 and 1 differ, as their bits do.
     if type(recorded) is not type(replayed) or recorded != replayed:
@@ -137,7 +147,9 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
     path = Path(path)
     log, cfg, seeds = _load(path)
     report = ReplayReport(path)
-    started = time.perf_counter()
+    policy, spec = make_policy(cfg, seeds.policy)
+    station = Station(cfg, policy, seeds, spec)
+    started = time.perf_counter()  # replay speed: reading the log and running the ticks
     with log:
         by_time: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))
         try:
@@ -145,8 +157,6 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
                 by_time[message.log_time_ns][message.topic].append(message.data)
         except FlightLogError as error:
             raise ReplayError(str(error)) from None
-    policy, spec = make_policy(cfg, seeds.policy)
-    station = Station(cfg, policy, seeds, spec)
     names = station.names
     telemetry = [Telemetry(t_ns=0, connected=False) for _ in names]
     operator = Operator.NONE
