@@ -141,6 +141,7 @@ class LibMotionCaptureSource:
         self.config = config
         self.state = ClientState.IDLE
         self.body_check = BodyCheck(config.bodies, config.missing_body_grace_s)
+        self._configured = frozenset(config.bodies)
         self.skipped_frames = 0  # frames overtaken by a newer one before the caller polled
         self.connects = 0
         self._process: mp.process.BaseProcess | None = None
@@ -282,11 +283,11 @@ class LibMotionCaptureSource:
             self._restart_later(EventKind.NAMES_LOST, f"{self.config.address} reported a body without a name "
                                 f"(the client has no model definition for it)")
             return
-        for name, pose in bodies.items():
-            self._last_positions[name] = pose.position
-        for name in self.config.bodies:
-            if name not in bodies:
-                bodies[name] = BodyPose(self._last_positions.get(name, (0.0, 0.0, 0.0)), tracked=False)
+        absent = self._configured - bodies.keys()
+        for name in absent:
+            bodies[name] = BodyPose(self._last_positions.get(name, (0.0, 0.0, 0.0)), tracked=False)
+        for name, position, _ in reported:
+            self._last_positions[name] = position
         frame = MocapFrame(t_ns, bodies, frame_number)
         if self._silent:
             gap_ms = (t_ns - self._last_frame_ns) / 1e6 if self._last_frame_ns else (t_ns - self._since_ns) / 1e6

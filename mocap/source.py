@@ -80,39 +80,46 @@ class BodyCheck:
     expected: tuple[str, ...]
     grace_s: float = 1.0
     _first_frame_ns: int | None = None
-    _seen: set[str] = field(default_factory=set)
+    _known: set[str] = field(default_factory=set)  # every name reported so far, tracked or not
+    _unseen: set[str] = field(default_factory=set)  # configured bodies not yet reported tracked
     _reported: set[tuple[str, ...]] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         duplicates = sorted({name for name in self.expected if self.expected.count(name) > 1})
         if duplicates:
             raise MocapError(f"bodies {duplicates} are configured for more than one agent; give each agent its own body")
+        self.reset()
 
     def reset(self) -> None:
         """Forget what was seen (after a reconnect the mocap may report a new model)."""
         self._first_frame_ns = None
-        self._seen = set()
+        self._known = set()
+        self._unseen = set(self.expected)
 
     @property
     def missing(self) -> list[str]:
-        return [name for name in self.expected if name not in self._seen]
+        return [name for name in self.expected if name in self._unseen]
 
     def check(self, frame: MocapFrame) -> list[MocapEvent]:
+        """Runs at every frame, so the steady state (nothing new, nothing missing) costs two set operations."""
         events: list[MocapEvent] = []
         if self._first_frame_ns is None:
             self._first_frame_ns = frame.t_ns
-        for name, pose in frame.bodies.items():
-            if pose.tracked and name not in self._seen:
-                self._seen.add(name)
+        new_names = frame.bodies.keys() - self._known
+        if new_names:
+            self._known |= new_names
+            for name in sorted(new_names):
                 if self.expected and name not in self.expected:
                     events += self._once(frame.t_ns, EventKind.BODY_UNEXPECTED, (name,),
                                          f"mocap reports body {name!r}, which no agent is configured for", name)
-        if frame.t_ns - self._first_frame_ns > self.grace_s * 1e9:
-            for name in self.missing:
-                events += self._once(frame.t_ns, EventKind.BODY_MISSING, (name,),
-                                     f"configured body {name!r} was never reported in {self.grace_s:g} s of frames "
-                                     f"(tracked: {sorted(n for n, p in frame.bodies.items() if p.tracked)}); "
-                                     f"check its name in the mocap software", name)
+        if self._unseen:
+            self._unseen -= {name for name in self._unseen if name in frame.bodies and frame.bodies[name].tracked}
+            if self._unseen and frame.t_ns - self._first_frame_ns > self.grace_s * 1e9:
+                tracked = sorted(n for n, p in frame.bodies.items() if p.tracked)
+                for name in self.missing:
+                    events += self._once(frame.t_ns, EventKind.BODY_MISSING, (name,),
+                                         f"configured body {name!r} was never reported in {self.grace_s:g} s of "
+                                         f"frames (tracked: {tracked}); check its name in the mocap software", name)
         if frame.frame_number % 10 == 0:
             events += self._duplicates(frame)
         return events

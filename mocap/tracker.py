@@ -58,15 +58,20 @@ class MocapHealth:
     last_frame_age_ms: float | None
 
 
+Vector = tuple[float, float, float]
+
+
 @dataclass
 class _Body:
-    position: np.ndarray | None = None
+    # Plain tuples, not numpy: a 3-vector costs numpy more in call overhead than the arithmetic,
+    # and this runs for every body of every frame.
+    position: Vector | None = None
     quaternion: tuple[float, float, float, float] | None = None
-    velocity: np.ndarray | None = None
+    velocity: Vector | None = None
     t_ns: int | None = None
     rejected: int = 0
     untracked_frames: int = 0
-    candidates: list[tuple[np.ndarray, int]] = field(default_factory=list)  # consecutive outliers
+    candidates: list[tuple[Vector, int]] = field(default_factory=list)  # consecutive outliers
 
 
 class Tracker:
@@ -98,26 +103,30 @@ class Tracker:
         for agent, body_name in self.agents.items():
             state = self._state[agent]
             pose = frame.bodies.get(body_name)
-            if pose is None or not pose.tracked or not all(map(math.isfinite, pose.position)):
+            if pose is None or not pose.tracked or not math.isfinite(sum(pose.position)):
                 state.untracked_frames += 1
                 continue
-            if self._accept(state, np.array(pose.position, dtype=float), frame.t_ns):
+            if self._accept(state, pose.position, frame.t_ns):
                 state.quaternion = self._trusted(pose.quaternion)
                 updated.append(agent)
         return updated
 
-    def _accept(self, state: _Body, position: np.ndarray, t_ns: int) -> bool:
+    def _accept(self, state: _Body, position: Vector, t_ns: int) -> bool:
         if state.position is None:
             self._adopt(state, position, t_ns, velocity=None)
             return True
         if self._plausible(state.position, state.t_ns, position, t_ns):
             dt = (t_ns - state.t_ns) / 1e9
+            velocity = state.velocity
             if dt > 0:
-                raw = (position - state.position) / dt
-                alpha = dt / (self.limits.velocity_time_constant_s + dt)
-                velocity = raw if state.velocity is None else state.velocity + alpha * (raw - state.velocity)
-            else:
-                velocity = state.velocity
+                (x, y, z), (x0, y0, z0) = position, state.position
+                raw = ((x - x0) / dt, (y - y0) / dt, (z - z0) / dt)
+                if velocity is None:
+                    velocity = raw
+                else:
+                    a = dt / (self.limits.velocity_time_constant_s + dt)
+                    vx, vy, vz = velocity
+                    velocity = (vx + a * (raw[0] - vx), vy + a * (raw[1] - vy), vz + a * (raw[2] - vz))
             self._adopt(state, position, t_ns, velocity)
             return True
         if state.candidates and not self._plausible(*state.candidates[-1], position, t_ns):
@@ -129,27 +138,28 @@ class Tracker:
         state.rejected += 1
         return False
 
-    def _plausible(self, p0: np.ndarray, t0_ns: int, p1: np.ndarray, t1_ns: int) -> bool:
+    def _plausible(self, p0: Vector, t0_ns: int, p1: Vector, t1_ns: int) -> bool:
         dt = max(t1_ns - t0_ns, 0) / 1e9
-        reach = self.limits.max_speed_m_s * dt + self.limits.position_tolerance_m
-        return float(np.linalg.norm(p1 - p0)) <= reach
+        return math.dist(p0, p1) <= self.limits.max_speed_m_s * dt + self.limits.position_tolerance_m
 
     @staticmethod
-    def _adopt(state: _Body, position: np.ndarray, t_ns: int, velocity: np.ndarray | None) -> None:
+    def _adopt(state: _Body, position: Vector, t_ns: int, velocity: Vector | None) -> None:
         state.position, state.t_ns, state.velocity = position, t_ns, velocity
-        state.candidates.clear()
+        if state.candidates:
+            state.candidates.clear()
 
     def _trusted(self, q: tuple[float, float, float, float]) -> tuple[float, float, float, float] | None:
-        norm = math.sqrt(sum(v * v for v in q)) if all(map(math.isfinite, q)) else float("nan")
+        x, y, z, w = q
+        norm = math.sqrt(x * x + y * y + z * z + w * w)  # NaN or inf fails the test below
         if not abs(norm - 1.0) <= self.limits.quaternion_norm_tolerance:
             return None
-        return tuple(v / norm for v in q)
+        return (x / norm, y / norm, z / norm, w / norm)
 
     def latest_pose(self, agent: str) -> tuple[tuple[float, float, float], tuple[float, float, float, float] | None]:
         """The last valid position and trusted quaternion (or None) of an agent that has one."""
         with self._lock:
             state = self._state[agent]
-            return (float(state.position[0]), float(state.position[1]), float(state.position[2])), state.quaternion
+            return state.position, state.quaternion
 
     def track(self, agent: str, now_ns: int) -> AgentTrack:
         with self._lock:
@@ -162,9 +172,9 @@ class Tracker:
             agent=agent,
             body=self.agents[agent],
             tracked=age_ms is not None and age_ms <= self.limits.stale_after_ms,
-            position=None if state.position is None else tuple(state.position.tolist()),
+            position=state.position,
             quaternion=state.quaternion,
-            velocity=None if state.velocity is None else tuple(state.velocity.tolist()),
+            velocity=state.velocity,
             t_ns=state.t_ns,
             age_ms=age_ms,
             rejected=state.rejected,
