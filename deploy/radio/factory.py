@@ -57,6 +57,13 @@ class VehicleSwarm:
                 group.close_all()
             raise
 
+    def reset_estimators(self, timeout_s: float) -> None:
+        """Reset every onboard estimator that has a reset (Crazyflie's Kalman); needs poses flowing meanwhile."""
+        for group in self.groups:
+            reset = getattr(group, "reset_estimators", None)
+            if reset is not None:
+                reset(timeout_s)
+
     def close_all(self) -> None:
         for group in self.groups:
             group.close_all()

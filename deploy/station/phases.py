@@ -9,13 +9,12 @@ so a replay makes the same decisions.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Sequence
 
 from cfswarm.deploy.config import FlightConfig
-from cfswarm.deploy.radio.base import LinkError, VehicleLink
+from cfswarm.deploy.radio.base import VehicleLink
 from cfswarm.deploy.station.inputs import Operator
 from cfswarm.deploy.station.safety import Verdict
 
@@ -178,10 +177,12 @@ class PreflightReport:
         return [check for check in self.checks if not check.passed]
 
 
-def preflight_checks(cfg: FlightConfig, links: Sequence[VehicleLink], tracks: dict, now_ns: int) -> PreflightReport:
+def preflight_checks(cfg: FlightConfig, links: Sequence[VehicleLink], tracks: dict, now_ns: int,
+                     estimator_errors: Sequence[str] = ()) -> PreflightReport:
     """Every vehicle connected, tracked, battery above warning, estimator converged, inside the geofence.
 
-    `tracks` maps vehicle name -> the mocap tracker's AgentTrack at `now_ns`.
+    `tracks` maps vehicle name -> the mocap tracker's AgentTrack at `now_ns`; `estimator_errors`, what
+    the estimator reset reported (it names the vehicles that did not converge).
     """
     safety = cfg.safety
     checks: list[Check] = []
@@ -205,6 +206,9 @@ def preflight_checks(cfg: FlightConfig, links: Sequence[VehicleLink], tracks: di
                       f"(tolerance {safety.estimator_tolerance_m * 100:.0f} cm)")
         else:
             converged, detail = False, "no onboard position estimate or no mocap pose to compare with"
+        failed_reset = [e for e in estimator_errors if vehicle.name in e]
+        if failed_reset:
+            converged, detail = False, failed_reset[0]
         checks.append(Check(vehicle.name, "estimator converged", converged, detail))
         inside = tracked and safety.inside_geofence(track.position)
         checks.append(Check(vehicle.name, "inside geofence", inside,

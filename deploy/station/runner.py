@@ -114,11 +114,23 @@ def connect(swarm, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
     swarm.connect_all(timeout_s)
 
 
-def preflight(cfg: FlightConfig, links, mocap, timeout_s: float = PREFLIGHT_TIMEOUT_S) -> PreflightReport:
-    """Phase 2: forward mocap poses until every check passes (the estimators converge) or time runs out."""
+def preflight(cfg: FlightConfig, swarm, mocap, timeout_s: float = PREFLIGHT_TIMEOUT_S) -> PreflightReport:
+    """Phase 2: reset the onboard estimators while forwarding mocap poses, until every check passes
+    (the estimators converged onto the mocap) or time runs out."""
+    mocap.wait_ready(MOCAP_READY_TIMEOUT_S)  # MocapError names what the mocap lacks
+    links = swarm.links
     tracker = Tracker({v.name: v.rigid_body for v in cfg.vehicles})
+    reset_errors: list[str] = []
+
+    def reset() -> None:
+        try:
+            swarm.reset_estimators(timeout_s)
+        except LinkError as error:
+            reset_errors.append(str(error))
+
+    resetting = threading.Thread(target=reset, name="estimator-reset", daemon=True)
+    resetting.start()
     deadline = time.monotonic() + timeout_s
-    report = None
     while True:
         frame = mocap.wait(0.05)
         now = time.monotonic_ns()
@@ -131,7 +143,9 @@ def preflight(cfg: FlightConfig, links, mocap, timeout_s: float = PREFLIGHT_TIME
                         link.send_pose(track.position, track.quaternion)
                     except LinkError:
                         pass  # reported by the "connected" check
-        report = preflight_checks(cfg, links, tracker.tracks(now), now)
+        if resetting.is_alive() and time.monotonic() <= deadline:
+            continue
+        report = preflight_checks(cfg, links, tracker.tracks(now), now, reset_errors)
         if report.passed or time.monotonic() > deadline:
             return report
 
@@ -160,24 +174,26 @@ def run_loop(station: Station, links, mocap, view=None, signals: OperatorSignals
 
 
 def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None, *, config_text: str | None = None,
-        show_view: bool = True, check_only: bool = False, on_tick=None, extra_seeds: dict | None = None,
-        ) -> FlightSummary:
-    """Connect, preflight and (unless check_only) fly the mission; the flight log goes to `log_path`."""
+        show_view: bool = True, check_only: bool = False, on_tick=None, policy=None) -> FlightSummary:
+    """Connect, preflight and (unless check_only) fly the mission; the flight log goes to `log_path`.
+
+    `policy` (a Policy, with the ObservationSpec it reads) replaces the configured one: a test's policy.
+    """
     from cfswarm.deploy.recording.recorder import Recorder, RunInfo
     from cfswarm.deploy.station.flight_log import StationRecorder
     from cfswarm.deploy.station.status_view import StatusView
 
     seeds = Seeds.from_mission_seed(cfg.mission.seed)
-    policy, spec = make_policy(cfg, seeds.policy)
+    policy, spec = policy or make_policy(cfg, seeds.policy)
     mocap.start()
     connect(swarm)
     links = swarm.links
-    report = preflight(cfg, links, mocap)
+    report = preflight(cfg, swarm, mocap)
     summary = FlightSummary(None, report)
     if check_only or not report.passed:
         return summary
     log_path = log_path or default_log_path(cfg)
-    run = RunInfo(config=config_to_dict(cfg), seeds={**seeds.as_dict(), **(extra_seeds or {})}, mode=mode,
+    run = RunInfo(config=config_to_dict(cfg), seeds=seeds.as_dict(), mode=mode,
                   config_text=config_text)
     started = time.monotonic()
     with Recorder(log_path, run) as recorder:
