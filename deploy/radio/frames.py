@@ -13,15 +13,14 @@ from __future__ import annotations
 
 import math
 
-from scipy.spatial.transform import Rotation
-
 Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]  # x, y, z, w
 
-# The world change ENU -> NED is a half turn about the axis (1, 1, 0)/sqrt(2); the body change
-# FLU -> FRD is a half turn about the forward axis. Both are their own inverses.
-_WORLD_ENU_TO_NED = Rotation.from_quat((math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0))
-_BODY_FLU_TO_FRD = Rotation.from_quat((1.0, 0.0, 0.0, 0.0))
+# Attitudes: q_ned_frd = q_world * q_enu_flu * q_body, where the world change ENU -> NED is a half turn
+# about (1, 1, 0)/sqrt(2) and the body change FLU -> FRD a half turn about the forward axis (both are
+# their own inverses). The products are written out because scipy's Rotation costs ~0.3 ms a call,
+# too slow for 30 bodies at 100 Hz; the tests check them against scipy.
+_S = math.sqrt(0.5)
 
 
 def enu_to_ned(v: Vector3) -> Vector3:
@@ -55,23 +54,39 @@ def yaw_rate_enu_to_ned(rate: float) -> float:
 
 
 def quat_enu_to_ned(q: Quaternion) -> Quaternion:
-    """Attitude of a FLU body in ENU (x, y, z, w) -> attitude of its FRD body in NED (x, y, z, w)."""
-    r = _WORLD_ENU_TO_NED * Rotation.from_quat(q) * _BODY_FLU_TO_FRD
-    return tuple(float(c) for c in r.as_quat(canonical=True))
+    """Attitude of a FLU body in ENU (x, y, z, w) -> attitude of its FRD body in NED (x, y, z, w), w >= 0."""
+    x, y, z, w = q
+    out = (_S * (x + y), _S * (x - y), _S * (w - z), _S * (w + z))
+    return out if out[3] >= 0.0 else tuple(-c for c in out)
 
 
 def quat_ned_to_enu(q: Quaternion) -> Quaternion:
-    r = _WORLD_ENU_TO_NED * Rotation.from_quat(q) * _BODY_FLU_TO_FRD
-    return tuple(float(c) for c in r.as_quat(canonical=True))
+    """The inverse of quat_enu_to_ned, which is the same map."""
+    return quat_enu_to_ned(q)
+
+
+def euler_from_quat(q: Quaternion) -> Vector3:
+    """(roll, pitch, yaw) in radians, intrinsic Z-Y-X (aerospace) order, of a quaternion (x, y, z, w)."""
+    x, y, z, w = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return (roll, pitch, yaw)
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> Quaternion:
+    cr, sr = math.cos(roll / 2.0), math.sin(roll / 2.0)
+    cp, sp = math.cos(pitch / 2.0), math.sin(pitch / 2.0)
+    cy, sy = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy)
 
 
 def euler_ned_from_quat_enu(q: Quaternion) -> Vector3:
     """(roll, pitch, yaw) in radians of the NED/FRD attitude, as VISION_POSITION_ESTIMATE wants it."""
-    r = _WORLD_ENU_TO_NED * Rotation.from_quat(q) * _BODY_FLU_TO_FRD
-    yaw, pitch, roll = r.as_euler("ZYX")
-    return (float(roll), float(pitch), float(yaw))
+    return euler_from_quat(quat_enu_to_ned(q))
 
 
 def quat_enu_from_euler_ned(roll: float, pitch: float, yaw: float) -> Quaternion:
     """The lab-frame quaternion of a NED/FRD attitude given as roll, pitch, yaw (radians)."""
-    return quat_ned_to_enu(tuple(Rotation.from_euler("ZYX", (yaw, pitch, roll)).as_quat()))
+    return quat_ned_to_enu(quat_from_euler(roll, pitch, yaw))

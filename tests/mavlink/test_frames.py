@@ -81,3 +81,16 @@ def test_setpoints_are_converted_to_ned():
     p = position_target((1.0, 2.0, 1.5), yaw_deg=90.0)  # facing north
     assert p.position == (2.0, 1.0, -1.5)
     assert p.yaw == pytest.approx(0.0, abs=1e-12)
+
+
+def test_closed_forms_match_scipy():
+    world = Rotation.from_quat((math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0))  # ENU -> NED
+    body = Rotation.from_quat((1.0, 0.0, 0.0, 0.0))  # FLU -> FRD
+    for q in Rotation.random(50, random_state=5).as_quat():
+        expected = (world * Rotation.from_quat(q) * body).as_quat()
+        got = frames.quat_enu_to_ned(tuple(q))
+        assert abs(np.dot(got, expected)) == pytest.approx(1.0, abs=1e-12) and got[3] >= 0.0
+        yaw, pitch, roll = (world * Rotation.from_quat(q) * body).as_euler("ZYX")
+        assert frames.euler_ned_from_quat_enu(tuple(q)) == pytest.approx((roll, pitch, yaw), abs=1e-9)
+        r, p, y = Rotation.from_quat(q).as_euler("ZYX")[::-1]
+        assert abs(np.dot(frames.quat_from_euler(r, p, y), q)) == pytest.approx(1.0, abs=1e-12)
