@@ -1,0 +1,164 @@
+"""Every safety behaviour of the ground station, through the real stack.
+
+Virtual Crazyflies over real cflib (udp://), a NatNet emulator read by the real libmotioncapture client,
+the real recorder; faults come from the virtual swarm (link outage, battery sag, a gust) and the emulator
+(occlusion). Each flight is a few seconds and checks several behaviours.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from cfswarm.deploy.config import default_dry_run_config_path, load_config
+from cfswarm.deploy.radio.factory import VehicleSwarm
+from cfswarm.deploy.recording import topics
+from cfswarm.deploy.recording.reader import FlightLog
+from cfswarm.deploy.station.replay import replay
+from cfswarm.deploy.station.runner import fly, make_policy, mocap_source
+from cfswarm.deploy.station.virtual_lab import VirtualLab
+from cfswarm.deploy.virtual import FaultConfig
+
+pytestmark = pytest.mark.slow
+
+
+def short_config(duration_s: float = 3.0, **safety):
+    cfg = load_config(default_dry_run_config_path())
+    mission = dataclasses.replace(cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0, land_duration_s=1.0)
+    return dataclasses.replace(cfg, mission=mission, safety=dataclasses.replace(cfg.safety, **safety))
+
+
+def fly_virtual(cfg, log_path, toc_cache, on_tick=None, policy=None, start_positions=None, after=None):
+    """One flight on a fresh virtual lab; on_tick(lab, output) runs after every tick (fault injection),
+    after(lab) once the flight is over, before the lab shuts down."""
+    with VirtualLab(cfg, start_positions=start_positions) as lab:
+        source = mocap_source(lab.cfg)
+        try:
+            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
+                summary = fly(lab.cfg, swarm, source, "test", log_path, show_view=False, policy=policy,
+                              on_tick=None if on_tick is None else (lambda output: on_tick(lab, output)))
+        finally:
+            source.close()
+        if after is not None:
+            after(lab)
+    return summary
+
+
+def events_of(log_path) -> list[str]:
+    with FlightLog.open(log_path) as log:
+        return [m.data.message for m in log.messages([topics.EVENTS])]
+
+
+def at_step(output, step: int) -> bool:
+    return output.policy_step is not None and output.policy_step.step == step
+
+
+def test_stale_mocap_lands_and_leaves_the_graph_lost_link_is_dropped_and_its_watchdog_stops_it(tmp_path, toc_cache):
+    log_path = tmp_path / "faults.mcap"
+    outage = {}
+
+    def inject(lab, output):
+        if at_step(output, 3):
+            lab.emulator.occlude("cf1", 10.0)
+            lab.swarm.set_faults(FaultConfig(outage=True), index=1)
+            outage["t"] = time.monotonic()
+        if "t" in outage and "locked_after_s" not in outage and lab.swarm.crazyflies[1].is_locked:
+            outage["locked_after_s"] = time.monotonic() - outage["t"]
+
+    summary = fly_virtual(short_config(), log_path, toc_cache, inject)
+    assert summary.final_modes == {"cf1": "landed", "cf2": "dropped", "cf3": "landed"}, summary.events
+    events = events_of(log_path)
+    assert "cf1: mission -> landing (mocap stale)" in events
+    assert "cf2: mission -> dropped (link lost)" in events
+    assert "cf3: mission -> landing (mission complete)" in events
+    # No keep-alive reaches cf2 during its outage: its e-stop watchdog (1 s) stops it, well before the
+    # 2 s setpoint watchdog would.
+    assert 0.9 <= outage["locked_after_s"] <= 1.8, outage
+    with FlightLog.open(log_path) as log:
+        consensus = [m.data for m in log.messages([topics.CONSENSUS_MESSAGES])]
+        actions = [m.data for m in log.messages([topics.ACTION])]
+    late = [c for c in consensus if c["step"] >= 6]
+    assert late and all({"cf1", "cf2"}.isdisjoint({m["sender"], m["receiver"]}) for c in late for m in c["messages"])
+    assert actions[-1]["step"] == summary.policy_steps - 1 and list(actions[-1]["agents"]) == ["cf3"]
+    assert replay(log_path).identical
+
+
+class NaNOnce:
+    """The classical policy, except that one agent's action is NaN at one step (a broken exported policy)."""
+
+    name = "classical-with-a-nan"
+
+    def __init__(self, base, agent: int, step: int):
+        self.base, self.agent, self.step, self.calls = base, agent, step, 0
+
+    def reset(self, seed=None) -> None:
+        self.base.reset(seed)
+
+    def act(self, observation):
+        actions = np.array(self.base.act(observation), dtype=np.float64)
+        if self.calls == self.step:
+            actions[self.agent] = (np.nan, np.inf)
+        self.calls += 1
+        return actions
+
+
+def test_critical_battery_and_geofence_breach_land_and_a_nan_action_hovers(tmp_path, toc_cache):
+    cfg = short_config(geofence_min_m=(-2.0, -2.0, 0.0), geofence_max_m=(2.0, 2.0, 1.8))
+    policy, spec = make_policy(cfg, 0)
+    log_path = tmp_path / "battery_fence_nan.mcap"
+    starts = [(-1.0, -1.0, 0.0), (1.85, 0.0, 0.0), (-1.0, 1.0, 0.0)]
+
+    def inject(lab, output):
+        if at_step(output, 2):
+            lab.swarm.set_faults(FaultConfig(battery_sag_v=1.2), index=0)
+            lab.swarm.physics.velocity[1, 0] += 3.0  # a gust towards the fence at x = 2 m
+
+    summary = fly_virtual(cfg, log_path, toc_cache, inject, policy=(NaNOnce(policy, 2, 4), spec), start_positions=starts)
+    assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
+    events = events_of(log_path)
+    assert "cf1: mission -> landing (battery critical)" in events
+    assert "cf2: mission -> landing (outside geofence)" in events
+    assert "cf3: non-finite action [nan, inf]: hovering" in events
+    assert "cf3: mission -> landing (mission complete)" in events
+    with FlightLog.open(log_path) as log:
+        actions = {m.data["step"]: m.data["agents"] for m in log.messages([topics.ACTION])}
+        setpoints = [m.data for m in log.messages([topics.SETPOINT])]
+    assert actions[4]["cf3"] == [None, None]  # logged as JSON null
+    cf3 = [s["agents"]["cf3"] for s in setpoints if s["agents"].get("cf3", {}).get("mode") == "velocity"]
+    assert cf3 and all(np.all(np.isfinite(s["velocity"])) for s in cf3)
+
+
+def test_ctrl_c_lands_everyone_and_a_second_stops_the_motors_and_replay_reproduces_it(tmp_path, toc_cache):
+    log_path = tmp_path / "ctrl_c.mcap"
+    pressed = {}
+
+    def press(lab, output):
+        if at_step(output, 2) and "first" not in pressed:
+            pressed["first"] = output.t_ns
+            os.kill(os.getpid(), signal.SIGINT)
+        if "first" in pressed and "second" not in pressed and output.t_ns - pressed["first"] > 400_000_000:
+            pressed["second"] = output.t_ns
+            pressed["z_before_stop"] = [cf.true_position[2] for cf in lab.swarm.crazyflies]
+            os.kill(os.getpid(), signal.SIGINT)
+
+    def motors_off(lab):
+        deadline = time.monotonic() + 2.0
+        while any(cf.is_flying for cf in lab.swarm.crazyflies) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pressed["flying"] = [cf.is_flying for cf in lab.swarm.crazyflies]
+
+    summary = fly_virtual(short_config(duration_s=4.0), log_path, toc_cache, press, after=motors_off)
+    assert summary.final_modes == {"cf1": "stopped", "cf2": "stopped", "cf3": "stopped"}, summary.events
+    events = events_of(log_path)
+    assert all(f"cf{i}: mission -> landing (operator: land all)" in events for i in (1, 2, 3))
+    assert all(f"cf{i}: landing -> stopped (stop all)" in events for i in (1, 2, 3))
+    assert min(pressed["z_before_stop"]) > 0.1  # still in the air when the motors were stopped
+    assert pressed.get("flying") == [False, False, False]
+    report = replay(log_path)
+    assert report.identical, report.divergence
+    assert summary.policy_steps == 3 == report.steps  # steps 0, 1, 2, then everyone landed
