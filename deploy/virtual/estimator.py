@@ -65,7 +65,11 @@ class SwarmEstimator:
         self.p00 += 2 * dt * self.p01 + dt * dt * self.p11 + q * dt ** 3 / 3
         self.p01 += dt * self.p11 + q * dt * dt / 2
         self.p11 += q * dt
+        # F bounds the covariance (MAX_COVARIANCE); keep the cross term consistent with the bounds.
         np.minimum(self.p00, MAX_VARIANCE, out=self.p00)
+        np.minimum(self.p11, MAX_VARIANCE, out=self.p11)
+        bound = np.sqrt(self.p00 * self.p11)
+        np.clip(self.p01, -bound, bound, out=self.p01)
         self.yaw_bias_deg += self.rng.normal(0.0, YAW_BIAS_WALK_DEG * np.sqrt(dt), self.yaw_bias_deg.shape)
 
     def measure_position(self, index: int, position, std_dev: float) -> None:

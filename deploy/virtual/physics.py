@@ -156,6 +156,7 @@ class SwarmPhysics:
         self.yaw_rate_dps += (rate_cmd - self.yaw_rate_dps) * (1.0 - np.exp(-dt / lim.yaw_lag_s))
 
         # Dynamics.
+        velocity_before = self.velocity.copy()
         acc = self.thrust / lim.mass_kg - lim.drag_n_per_mps / lim.mass_kg * self.velocity
         acc[:, 2] -= GRAVITY
         self.velocity += acc * dt
@@ -168,11 +169,11 @@ class SwarmPhysics:
         resting = below & (self.thrust[:, 2] <= mass_g)
         self.velocity[below, 2] = np.maximum(self.velocity[below, 2], 0.0)
         self.velocity[resting] = 0.0
-        acc[resting] = 0.0
         self.on_ground = resting
         self.yaw_rate_dps[resting & ~running] = 0.0
         self.yaw_deg = (self.yaw_deg + self.yaw_rate_dps * dt + 180.0) % 360.0 - 180.0
-        self.acceleration = acc
+        # What the accelerometer feels, the ground's push included.
+        self.acceleration = (self.velocity - velocity_before) / dt
 
         # Battery: current grows with thrust (power ~ thrust^1.5), the charge runs down.
         bat = self.battery
