@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
@@ -27,6 +28,8 @@ class LogStats:
     span_samples: int = 0
     first_cf_ms: int | None = None
     last_cf_ms: int | None = None
+    max_gap_s: float = 0.0  # longest wait between two samples on the host since the last (re)start
+    last_host_s: float | None = None  # time.monotonic() of the last sample
 
     def rate_hz(self) -> float | None:
         """Samples per second of Crazyflie time since the last (re)start (the 24-bit ms clock wraps after 4.6 h)."""
@@ -75,6 +78,7 @@ class LogStream:
             self._stats.restarts += 1
             self._stats.span_samples = 0
             self._stats.first_cf_ms = self._stats.last_cf_ms = None
+            self._stats.max_gap_s, self._stats.last_host_s = 0.0, None
         self.start(cf)
 
     def start(self, cf: Crazyflie) -> "LogStream":
@@ -102,7 +106,11 @@ class LogStream:
             return dataclasses.replace(self._stats)
 
     def _received(self, timestamp: int, data: dict, _config: LogConfig) -> None:
+        now = time.monotonic()
         with self._lock:
+            if self._stats.last_host_s is not None:
+                self._stats.max_gap_s = max(self._stats.max_gap_s, now - self._stats.last_host_s)
+            self._stats.last_host_s = now
             self._stats.samples += 1
             self._stats.span_samples += 1
             if self._stats.first_cf_ms is None:
