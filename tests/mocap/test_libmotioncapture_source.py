@@ -52,6 +52,17 @@ def test_unreachable_mocap_is_an_event_and_never_blocks_the_caller():
             source.wait_ready(0.7)
 
 
+@pytest.mark.parametrize("kind, options", [("vicon", {}), ("qualisys", {"port": "free"})])
+def test_other_unreachable_backends_fail_preflight_with_the_address(kind, options):
+    options = {key: str(free_udp_port()) if value == "free" else value for key, value in options.items()}
+    config = MocapConfig(kind, "127.0.0.1", options, connect_timeout_s=0.8, reconnect_after_s=5.0)
+    with LibMotionCaptureSource(config) as source:
+        started = time.monotonic()
+        with pytest.raises(MocapError, match=f"could not (connect to|open) {kind} at 127.0.0.1"):
+            source.wait_ready(1.5)
+        assert time.monotonic() - started < 2.5
+
+
 def test_mock_backend_through_the_worker():
     config = MocapConfig("mock", options={"rigid_bodies": "cf1(1,2,3,1,0,0,0)", "frequency": "100"}, bodies=("cf1",))
     with LibMotionCaptureSource(config) as source:
