@@ -34,8 +34,8 @@ Public API (arrays may carry any leading batch dims "..."; N agents, E basis fun
               Waypoints(waypoints (..., M, P, 2), speed=0.05)
   node:     GPNode(agent_id, roster, basis=None, config=GPConfig(), team_size=None)   (ground station)
             .fuse(x (K, 2) | (2,), y (K,) | float);  .to_message(t_ns) -> GPStateMessage
-            .merge(messages [GPStateMessage | bytes], weights {neighbour_id: W_ij}) -> merged count
-            .publish(transport, t_ns);  .receive_and_merge(transport, weights)
+            .merge(messages [GPStateMessage | bytes], weights {neighbour_id: W_ij}, min_t_ns=None)
+              -> merged count;  .publish(transport, t_ns);  .receive_and_merge(transport, weights, min_t_ns=None)
             .maps(grid) -> mean, std (H, W);  .predict(points (P, 2));  .rejected Counter;  .team_size
   message:  GPStateMessage(sender, sample_count, sums_upper (E(E+1)/2,), vector (E,), t_ns, version=1)
             .from_state(sender, sample_count, matrix, vector, t_ns); .matrix(); .validate(E);

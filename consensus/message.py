@@ -23,6 +23,8 @@ REJECT_REASONS = (
     "version",  # a protocol version this node does not speak
     "shape",  # sums of another basis dimension than the node's
     "non_finite",  # NaN or inf in the sums
+    "not_psd",  # a sums matrix that no set of samples can produce (not positive semi-definite)
+    "stale",  # older than the round it was offered for
     "unknown_sender",  # not on the node's team roster
     "own_sender",  # claims to come from the receiving node itself
     "duplicate_sender",  # the same sender twice in one round
@@ -88,6 +90,11 @@ class GPStateMessage:
             raise MessageError("non_finite", f"sender {self.sender} sent NaN or inf")
         if self.sample_count < 0:
             raise MessageError("malformed", f"sender {self.sender} sent a negative sample count")
+        # Sums of Phi Phi^T, mixed with non-negative weights, are PSD; anything else would break the
+        # Cholesky factor of every node it reached. Tolerance: round-off of the sums' own size.
+        eigenvalues = np.linalg.eigvalsh(self.matrix())
+        if eigenvalues[0] < -1e-9 * max(1.0, float(eigenvalues[-1])):
+            raise MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {eigenvalues[0]:.3g}")
 
     def encode(self) -> bytes:
         dim = self.dim

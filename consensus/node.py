@@ -63,20 +63,21 @@ class GPNode:
     def publish(self, transport: Transport, t_ns: int) -> None:
         transport.publish(self.to_message(t_ns))
 
-    def receive_and_merge(self, transport: Transport, weights: Mapping[int, float]) -> int:
+    def receive_and_merge(self, transport: Transport, weights: Mapping[int, float], min_t_ns: int | None = None) -> int:
         """Read the neighbours named in `weights` from `transport` and merge them."""
-        return self.merge(transport.receive(weights.keys()), weights)
+        return self.merge(transport.receive(weights.keys()), weights, min_t_ns)
 
-    def merge(self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float]) -> int:
+    def merge(self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float], min_t_ns: int | None = None) -> int:
         """One consensus round: state <- W_ii state + sum_j W_ij state_j over the accepted messages.
 
         weights maps neighbour id -> W_ij (this node's row of a doubly-stochastic W, W_ii implied as
-        1 - sum). Returns how many messages were merged.
+        1 - sum). Messages stamped before min_t_ns are refused as stale: merging a state a neighbour
+        has already mixed on would count its samples twice. Returns how many messages were merged.
         """
         weight_values = np.array([float(w) for w in weights.values()], dtype=np.float64)
         if not (np.all(np.isfinite(weight_values)) and np.all(weight_values >= 0) and weight_values.sum() <= 1.0 + 1e-12):
             raise ValueError(f"node {self.agent_id}: consensus weights must be finite, >= 0 and sum to <= 1, got {dict(weights)}")
-        accepted = self._accept(messages, weights)
+        accepted = self._accept(messages, weights, min_t_ns)
         self.missing += len(set(weights) - set(accepted))
         if not accepted:
             return 0
@@ -87,7 +88,9 @@ class GPNode:
         self.sums.matrix, self.sums.vector = matrix[0], vector[0]
         return len(accepted)
 
-    def _accept(self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float]) -> dict[int, GPStateMessage]:
+    def _accept(
+        self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float], min_t_ns: int | None
+    ) -> dict[int, GPStateMessage]:
         valid: list[GPStateMessage] = []
         for item in messages:
             try:
@@ -99,6 +102,8 @@ class GPNode:
                     raise MessageError("unknown_sender", f"sender {message.sender} is not on the roster {sorted(self.roster)}")
                 if message.sender not in weights:
                     raise MessageError("not_neighbour", f"no consensus weight for sender {message.sender} this round")
+                if min_t_ns is not None and message.t_ns < min_t_ns:
+                    raise MessageError("stale", f"sender {message.sender}'s state of t_ns {message.t_ns} predates {min_t_ns}")
             except MessageError as error:
                 self._reject(error)
                 continue

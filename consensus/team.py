@@ -45,9 +45,14 @@ class GPTeam:
         self.fuse_features(self.basis.features(positions), y, measured)
 
     def fuse_features(self, features: np.ndarray, y: np.ndarray, measured: np.ndarray | None = None) -> None:
-        """Like fuse() with precomputed Phi(x) (..., N, E)."""
-        mask = self.active if measured is None else (np.asarray(measured, dtype=bool) & self.active)
+        """Like fuse() with precomputed Phi(x) (..., N, E). Non-finite readings (NaN position or value,
+        e.g. an agent without a pose) are not fused, so they cannot poison the sums."""
+        features = np.asarray(features, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
+        finite = np.isfinite(y) & np.all(np.isfinite(features), axis=-1)
+        mask = self.active & finite if measured is None else (np.asarray(measured, dtype=bool) & self.active & finite)
+        features = np.where(finite[..., None], features, 0.0)
+        y = np.where(finite, y, 0.0)
         accumulate(self.sums, features[..., None, :], y[..., None], mask[..., None])
 
     def consensus(self, weights: np.ndarray, rounds: int = 1) -> None:

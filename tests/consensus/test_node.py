@@ -155,3 +155,35 @@ def test_transport_publishes_only_its_own_agent_and_returns_latest(rng):
     other.publish(first)
     other.publish(second)
     assert mine.receive([2, 3]) == [second.encode()]
+
+
+def test_non_psd_and_stale_states_are_refused(rng):
+    node = GPNode(0, range(3))
+    node.fuse([0.0, 0.0], 1.0)
+    before = node.sums.matrix.copy()
+    forged = _valid(1, rng)
+    upper = forged.sums_upper.copy()
+    upper[0] = -5.0  # a negative diagonal entry: no set of samples sums to that
+    stale = _valid(2, rng)  # stamped t_ns = 5
+    assert node.merge([_corrupt(forged, sums_upper=upper), stale], {1: 0.3, 2: 0.3}, min_t_ns=10) == 0
+    assert node.rejected == {"not_psd": 1, "stale": 1}
+    assert np.array_equal(node.sums.matrix, before)
+
+
+def test_a_late_joining_node_catches_up(rng):
+    """Node 2 joins an ongoing pair with an empty state; the sums of all three stay the samples' sums."""
+    _, nodes, transports = _network(3)
+    complete = np.full((3, 3), 1 / 3)
+    pair = np.array([[0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.0, 0.0, 1.0]])
+    total = np.zeros((40, 40))
+    for step in range(12):
+        joined = step >= 6
+        for node in nodes[: 3 if joined else 2]:
+            x = rng.uniform(-1, 1, 2)
+            node.fuse(x, 0.5)
+            phi = node.basis.features(x)
+            total += np.outer(phi, phi)
+        _round(nodes, transports, complete if joined else pair, t_ns=step)
+        np.testing.assert_allclose(sum(n.sums.matrix for n in nodes), total, rtol=1e-12, atol=1e-12)
+    means = [node.maps(GRID)[0] for node in nodes]
+    np.testing.assert_allclose(means[2], means[0], atol=1e-12)

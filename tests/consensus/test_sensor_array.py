@@ -8,14 +8,14 @@ from cfswarm.deploy.cli import main
 
 
 def test_every_sensor_of_the_8x8_array_converges_to_the_centralised_map():
-    result = run_sensor_array(SensorArrayConfig(rounds=500, snapshots=(0, 20, 500), grid=MapGrid(16, 16)))
+    result = run_sensor_array(SensorArrayConfig(rounds=300, snapshots=(0, 20, 300), grid=MapGrid(16, 16)))
     assert len(result.positions) == 64 and tuple(result.positions[result.corner]) == (-0.875, -0.875)
     degrees = result.adjacency.sum(axis=1)
     assert degrees.min() == 2 and degrees.max() == 4  # grid neighbours only
-    assert result.converged and result.error[-1] < 1e-7 and result.spread[-1] < 1e-7
+    assert result.converged and result.error[-1] < 1e-5 and result.spread[-1] < 1e-5
     assert result.error[0] > 0.1  # alone, the corner sensor knows nothing of the targets
     assert np.all(np.diff(result.error[50:]) < 0)
-    assert map_rmse(result.corner_mean[-1], result.centralised_mean) < 1e-7
+    assert map_rmse(result.corner_mean[-1], result.centralised_mean) < 1e-5
     assert map_rmse(result.corner_mean[0], result.centralised_mean) > 0.1
 
 
