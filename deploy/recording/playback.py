@@ -22,6 +22,9 @@ from cfswarm.deploy.recording.reader import FlightLog
 # A client subscribes channel by channel: give its first burst of subscriptions this long to arrive, so
 # that the first messages (the run, the scene) reach every panel.
 _SUBSCRIPTION_SETTLE_S = 0.25
+# The server sends from its own queues: after the last message, wait this long before closing it, so that
+# the end of the log reaches the clients.
+_DRAIN_S = 0.5
 # Foxglove's time slider needs no more than this; a broadcast per message would be wasted traffic.
 _TIME_BROADCAST_PERIOD_NS = 50_000_000
 
@@ -78,6 +81,8 @@ def play_to_foxglove(
             on_ready(server.port)
         started = _wait(listener.event, stop, wait_for_client_s)
         messages, wall_s = _play(log, channels, server, speed, stop) if started else (0, 0.0)
+        if messages:
+            stop.wait(_DRAIN_S)
         return PlaybackReport(server.port, messages, (log.end_ns - log.start_ns) / 1e9, wall_s, started)
     finally:
         server.stop()

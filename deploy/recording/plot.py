@@ -310,7 +310,8 @@ def plot_health(data: FlightData, path: Path) -> Path:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         _mark_events(ax, data, labels=ax is axes[0])
-    axes[0].legend(loc="lower left", fontsize=8, ncol=max(1, len(data.agents) // 4))
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(loc="lower left", fontsize=8, ncol=max(1, len(data.agents) // 4))
     axes[-1].set_xlabel("time since log start (s)")
     axes[-1].set_xlim(0, max(data.duration_s, 1e-3))
     fig.suptitle("Vehicle health")

@@ -20,11 +20,12 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from zstandard import ZstdError
 
 from cfswarm.deploy.recording import recorder
 
-# What the mcap package raises on bytes that are not a valid MCAP stream.
-_FORMAT_ERRORS = (McapError, struct.error, EOFError, ValueError, OSError)
+# What the mcap package raises on bytes that are not a valid MCAP stream (zstd: a damaged chunk body).
+_FORMAT_ERRORS = (McapError, struct.error, EOFError, ValueError, OSError, ZstdError)
 
 
 class FlightLogError(RuntimeError):

@@ -11,8 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
+from mcap.reader import SeekingReader
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
 from cfswarm import __version__
@@ -32,6 +34,7 @@ class RecoveryReport:
     channels: int
     metadata: int
     attachments: int
+    skipped_chunks: int  # chunks whose contents were damaged (bad CRC or compressed data)
     first_log_time_ns: int | None
     last_log_time_ns: int | None
     stopped_at: str  # "end of file" for a complete source, otherwise why reading stopped
@@ -41,7 +44,8 @@ class RecoveryReport:
         if self.first_log_time_ns is not None and self.last_log_time_ns is not None:
             span = f", {(self.last_log_time_ns - self.first_log_time_ns) / 1e9:.2f} s of log time"
         return (f"recovered {self.messages} messages on {self.channels} channels{span}, {self.metadata} metadata "
-                f"records and {self.attachments} attachments from {self.source} into {self.output} "
+                f"records and {self.attachments} attachments from {self.source} into {self.output}, "
+                f"{self.skipped_chunks} damaged chunks skipped "
                 f"(reading stopped at: {self.stopped_at})")
 
 
@@ -69,38 +73,93 @@ def recover_log(source: str | Path, output: str | Path | None = None) -> Recover
             raise
 
 
+class _Copier:
+    """Copies records into a new writer, mapping the source's schema and channel ids onto the new ones."""
+
+    def __init__(self, writer: Writer) -> None:
+        self.writer = writer
+        self.schema_ids: dict[int, int] = {}
+        self.channel_ids: dict[int, int] = {}
+        self.messages = self.metadata = self.attachments = self.skipped_chunks = 0
+        self.first: int | None = None
+        self.last: int | None = None
+
+    def copy(self, record) -> None:
+        writer = self.writer
+        if isinstance(record, Schema) and record.id not in self.schema_ids:
+            self.schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+        elif isinstance(record, Channel) and record.id not in self.channel_ids:
+            self.channel_ids[record.id] = writer.register_channel(
+                record.topic, record.message_encoding, self.schema_ids.get(record.schema_id, 0), record.metadata)
+        elif isinstance(record, Message) and record.channel_id in self.channel_ids:
+            writer.add_message(self.channel_ids[record.channel_id], record.log_time, record.data,
+                               record.publish_time, record.sequence)
+            self.messages += 1
+            self.first = record.log_time if self.first is None else min(self.first, record.log_time)
+            self.last = record.log_time if self.last is None else max(self.last, record.log_time)
+        elif isinstance(record, Metadata):
+            writer.add_metadata(record.name, record.metadata)
+            self.metadata += 1
+        elif isinstance(record, Attachment):
+            writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
+            self.attachments += 1
+
+    def copy_chunk(self, chunk: Chunk) -> None:
+        try:
+            records = breakup_chunk(chunk, validate_crc=True)
+        except Exception:  # noqa: BLE001 - a damaged chunk (CRC, zstd, lz4 or framing): skip it, keep the rest
+            self.skipped_chunks += 1
+            return
+        for record in records:
+            self.copy(record)
+
+
+_OPEN_CHUNK_LENGTH = 2**64 - 1  # what foxglove-sdk writes as the length of a chunk it has not finished
+
+
+def _why_stopped(error: Exception) -> str:
+    if isinstance(error, RecordLengthLimitExceeded) and str(_OPEN_CHUNK_LENGTH) in str(error):
+        return "the chunk the writer still had open when it died (its messages are lost)"
+    if isinstance(error, EndOfFile):
+        return "a record cut off by the end of the file"
+    return f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+
+
+def _copy_summary_channels(stream, copier: _Copier) -> None:
+    """A file that still has its summary repeats every schema and channel there: register them first, so
+    that a damaged first chunk (where the writer put them) does not orphan the messages after it."""
+    try:
+        summary = SeekingReader(stream).get_summary()
+    except Exception:  # noqa: BLE001 - no usable summary (the usual case after a crash): channels come inline
+        summary = None
+    finally:
+        stream.seek(0)
+    if summary is not None:
+        for schema in summary.schemas.values():
+            copier.copy(schema)
+        for channel in summary.channels.values():
+            copier.copy(channel)
+
+
 def _copy_records(source: Path, output: Path, stream, sink) -> RecoveryReport:
     writer = Writer(sink, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
     writer.start(profile="", library=f"cfswarm {__version__} recover")
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    messages = metadata = attachments = 0
-    first = last = None
+    copier = _Copier(writer)
+    _copy_summary_channels(stream, copier)
     stopped_at = "end of file"
     try:
-        for record in StreamReader(stream, skip_magic=False).records:
-            if isinstance(record, Schema) and record.id not in schema_ids:
-                schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
-            elif isinstance(record, Channel) and record.id not in channel_ids:
-                channel_ids[record.id] = writer.register_channel(
-                    record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0), record.metadata)
-            elif isinstance(record, Message) and record.channel_id in channel_ids:
-                writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
-                                   record.publish_time, record.sequence)
-                messages += 1
-                first = record.log_time if first is None else min(first, record.log_time)
-                last = record.log_time if last is None else max(last, record.log_time)
-            elif isinstance(record, Metadata):
-                writer.add_metadata(record.name, record.metadata)
-                metadata += 1
-            elif isinstance(record, Attachment):
-                writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
-                attachments += 1
-            elif isinstance(record, DataEnd):
+        for record in StreamReader(stream, skip_magic=False, emit_chunks=True).records:
+            if isinstance(record, DataEnd):
                 break  # the summary section repeats what came before; the new writer writes its own
+            if isinstance(record, Chunk):
+                copier.copy_chunk(record)
+            else:
+                copier.copy(record)
     except Exception as error:  # noqa: BLE001 - salvage stops at the first unreadable record, whatever broke it
-        stopped_at = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+        stopped_at = _why_stopped(error)
     writer.add_metadata(RECOVERED_METADATA, {"source": str(source), "stopped_at": stopped_at,
-                                             "messages": str(messages)})
+                                             "messages": str(copier.messages),
+                                             "skipped_chunks": str(copier.skipped_chunks)})
     writer.finish()
-    return RecoveryReport(source, output, messages, len(channel_ids), metadata, attachments, first, last, stopped_at)
+    return RecoveryReport(source, output, copier.messages, len(copier.channel_ids), copier.metadata,
+                          copier.attachments, copier.skipped_chunks, copier.first, copier.last, stopped_at)
