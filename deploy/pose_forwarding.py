@@ -94,6 +94,7 @@ class MocapForwardingThread:
         self.wait_s = wait_s
         self.events: list[MocapEvent] = []
         self.callback_errors = 0
+        self.loop_errors = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -121,13 +122,21 @@ class MocapForwardingThread:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            frame = self.source.wait(self.wait_s)
-            if frame is not None:
-                self.forwarder.forward(self.tracker.update(frame))
-                self._call(self.on_frame, frame)
-            for event in self.source.events():
-                self.events.append(event)
-                self._call(self.on_event, event)
+            try:
+                self._turn()
+            except Exception:  # noqa: BLE001 - counted and logged; poses must keep flowing
+                self.loop_errors += 1
+                logger.exception("mocap forwarding turn failed")
+                self._stop.wait(self.wait_s)
+
+    def _turn(self) -> None:
+        frame = self.source.wait(self.wait_s)
+        if frame is not None:
+            self.forwarder.forward(self.tracker.update(frame))
+            self._call(self.on_frame, frame)
+        for event in self.source.events():
+            self.events.append(event)
+            self._call(self.on_event, event)
 
     def _call(self, callback, value) -> None:
         if callback is None:

@@ -129,15 +129,17 @@ def test_an_occluded_body_is_flagged_and_not_forwarded_while_the_others_are(moca
     rig = mocap_rig(rate_hz=100.0)
     sent_before = dict(rig.forwarder.stats.sent)
     rig.emulator.occlude("cf2", 0.6)
-    flagged_after_ms = None
+    flagged = None
     started = time.monotonic_ns()
     while time.monotonic_ns() - started < 1.2e9:
-        if flagged_after_ms is None and not rig.tracker.track("cf2", time.monotonic_ns()).tracked:
-            flagged_after_ms = (time.monotonic_ns() - started) / 1e6
+        track = rig.tracker.track("cf2", time.monotonic_ns())
+        if flagged is None and not track.tracked:
+            flagged = track
             sent_at_flag = rig.forwarder.stats.sent["cf2"]
             withheld_at_flag = rig.forwarder.stats.withheld["cf2"]
         time.sleep(0.002)
-    assert flagged_after_ms is not None and flagged_after_ms < 100 + 60  # stale after 50 ms, command latency
+    assert flagged is not None, "the occluded body was never flagged"
+    assert flagged.age_ms < 100  # flagged within 100 ms of its last valid frame
     stats = rig.forwarder.stats
     assert stats.withheld["cf2"] - withheld_at_flag >= 30  # about 60 frames of occlusion
     assert stats.sent["cf2"] > sent_at_flag  # and forwarded again once it reappears
