@@ -1,0 +1,25 @@
+"""`cfswarm export CHECKPOINT --out FILE`: the exported-policy format (TorchScript, ONNX, metadata)."""
+
+from __future__ import annotations
+
+NAME = "export"
+HELP = "export a training checkpoint's actor as TorchScript + ONNX with its metadata sidecar"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("checkpoint", help="a run's checkpoint.pt")
+    parser.add_argument("--out", required=True, help="output stem: writes STEM.pt, STEM.onnx, STEM.json")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from cfswarm.policy.train import export_checkpoint
+
+    try:
+        files = export_checkpoint(Path(args.checkpoint), Path(args.out))
+    except (OSError, ValueError, KeyError) as error:
+        print(f"cfswarm export: {error}")
+        return 2
+    print(f"wrote {files.torchscript}, {files.onnx}, {files.metadata}")
+    return 0

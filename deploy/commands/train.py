@@ -1,0 +1,33 @@
+"""`cfswarm train [CONFIG] --out DIR [--resume]`: map-based MADDPG (policy/train.py)."""
+
+from __future__ import annotations
+
+NAME = "train"
+HELP = "train the shared MADDPG actor and critic on the paper's environment (CPU by default, a GPU when present)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("config", nargs="?", help="training TOML (default: policy/configs/train_a3t3o2.toml)")
+    parser.add_argument("--out", required=True, help="run folder: checkpoint, metrics.csv, tensorboard/, learning_curve.png")
+    parser.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    parser.add_argument("--stop-at", type=int, help="stop after this many environment steps (resume later)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
+
+
+def run(args) -> int:
+    import tomllib
+    from pathlib import Path
+
+    from cfswarm.policy.train import TrainConfig, train
+
+    path = Path(args.config) if args.config else Path(__file__).resolve().parents[2] / "policy/configs/train_a3t3o2.toml"
+    try:
+        config = TrainConfig.from_dict(tomllib.loads(path.read_text()))
+    except (OSError, tomllib.TOMLDecodeError, ValueError, TypeError) as error:
+        print(f"cfswarm train: cannot use {path}: {error}")
+        return 2
+    run_state = train(config, Path(args.out), resume=args.resume, progress=not args.no_progress, stop_at=args.stop_at)
+    last = run_state.history[-1] if run_state.history else {}
+    print(f"trained {run_state.step} steps, {run_state.updates} updates; last round: "
+          + ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k.startswith("eval_")))
+    return 0

@@ -1,0 +1,516 @@
+"""Map-based MADDPG with one shared actor and one shared centralised critic (algorithm.md §7).
+
+Read top to bottom, like a CleanRL script: the hyper-parameters (one dataclass), the replay buffer
+that stores compact per-step maps, the update (critic, then actor, then soft targets), and the loop
+that collects experience from B environments at once, evaluates, checkpoints and resumes.
+
+The critic's TD target, for a joint transition (o, v, a, r, o', v'):
+    y = r + gamma * Q_target(o', v', pi_target(o', v'))          (a time limit never ends a value)
+The actor loss replaces only agent i's action with the actor's (the paper), averaged over i:
+    L_pi = -(1/N) sum_i Q(o, v, a^{-i}, pi(o^i, v^i)) + 1e-3 * mean(pre-tanh^2)
+The critic's image features do not depend on actions, so they are computed once per batch.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig, GPParams
+from cfswarm.policy.evaluate import run_episodes
+from cfswarm.policy.export import ExportedFiles, PolicyMetadata, export_actor
+from cfswarm.policy.metrics import EpisodeMetrics, MetricsAccumulator
+from cfswarm.policy.networks import Actor, Critic, NetworkConfig
+from cfswarm.policy.observation import Observation, build_observation
+from cfswarm.policy.scenario import Scenario
+
+CHECKPOINT_NAME = "checkpoint.pt"
+METRICS_NAME = "metrics.csv"
+
+
+# ---------------------------------------------------------------------------------------------
+# Hyper-parameters: everything a run depends on, in one place.
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 1
+    scenario: str = "A3T3O2"
+    image_size: int = 32
+    map_mode: str = "gp"  # "gp" or "ground_truth" (the paper's Fig. 6 ablation)
+    encoder: str = "softargmax"  # or "flatten" (the naive CNN of the ablation)
+    episode_length: int = 100
+    sigma_n: float = 0.1
+    total_steps: int = 320_000  # joint environment transitions (200 rounds of 16 episodes)
+    n_envs: int = 16  # environments stepped together
+    buffer_size: int = 100_000  # joint transitions kept
+    batch_size: int = 256
+    warmup_steps: int = 10_000  # uniform random actions before the first update
+    update_every: int = 100  # transitions between two updates (the paper: every 100 steps)
+    updates_per_round: int = 1
+    gamma: float = 0.95
+    tau: float = 0.01
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    grad_clip: float = 0.5
+    actor_regulariser: float = 1e-3
+    noise_start: float = 0.3  # Gaussian exploration std, decayed linearly ...
+    noise_end: float = 0.05
+    noise_decay_fraction: float = 0.6  # ... over this fraction of the run
+    eval_every: int = 20_000  # transitions between evaluations (deterministic policy)
+    eval_episodes: int = 20
+    checkpoint_every: int = 50_000
+    device: str = "auto"  # "cpu", "cuda" or "auto" (a GPU when one is present)
+    torch_threads: int = 1  # one thread is faster than two on a shared 2-core machine (measured)
+
+    def __post_init__(self) -> None:
+        if self.total_steps % (self.n_envs * self.episode_length):
+            raise ValueError(
+                f"total_steps {self.total_steps} must be a whole number of rounds of {self.n_envs} episodes "
+                f"of {self.episode_length} steps (checkpoints fall on episode boundaries)"
+            )
+        if self.buffer_size < self.batch_size or self.warmup_steps < self.batch_size:
+            raise ValueError("buffer_size and warmup_steps must both hold at least one batch")
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(
+            scenario=Scenario.parse(self.scenario),
+            episode_length=self.episode_length,
+            image_size=self.image_size,
+            map_mode=self.map_mode,
+            gp=GPParams(sigma_n=self.sigma_n),
+        )
+
+    def network_config(self) -> NetworkConfig:
+        return NetworkConfig(image_size=self.image_size, encoder=self.encoder)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown training keys {unknown}; allowed: {sorted(known)}")
+        return cls(**data)
+
+
+def noise_std(config: TrainConfig, step: int) -> float:
+    progress = min(step / (config.noise_decay_fraction * config.total_steps), 1.0)
+    return config.noise_start + progress * (config.noise_end - config.noise_start)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+# ---------------------------------------------------------------------------------------------
+# Replay buffer: one row per time step of each environment, maps as float16.
+# ---------------------------------------------------------------------------------------------
+class ReplayBuffer:
+    """Per-step rows in B parallel streams; row t+1 of a stream is the next observation of row t.
+
+    A row stores the GP mean/std maps (float16), positions, velocities, the neighbour mask, the
+    action taken and the reward that followed. Channel 2 of the image is re-rendered from positions
+    at sample time (algorithm.md §7), so a 32x32 step of 3 agents costs about 12 KB. The last row of
+    an episode holds the final observation and no action: it is a successor, never a start.
+    """
+
+    def __init__(self, capacity: int, n_streams: int, n_agents: int, n_obstacles: int, image_size: int):
+        self.rows = max(capacity // n_streams, 2)
+        shape = (self.rows, n_streams)
+        self.maps = np.zeros(shape + (n_agents, 2, image_size, image_size), dtype=np.float16)
+        self.positions = np.zeros(shape + (n_agents, 2), dtype=np.float32)
+        self.velocities = np.zeros(shape + (n_agents, 2), dtype=np.float32)
+        self.neighbours = np.zeros(shape + (n_agents, n_agents), dtype=bool)
+        self.obstacles = np.zeros(shape + (n_obstacles, 2), dtype=np.float32)
+        self.actions = np.zeros(shape + (n_agents, 2), dtype=np.float32)
+        self.rewards = np.zeros(shape, dtype=np.float32)
+        self.has_action = np.zeros(self.rows, dtype=bool)
+        self.written = 0  # rows written in total (the write pointer is written % rows)
+
+    def add_observation(self, observation: Observation) -> int:
+        row = self.written % self.rows
+        self.maps[row, :, :, 0] = observation.gp_mean
+        self.maps[row, :, :, 1] = observation.gp_std
+        self.positions[row] = observation.positions
+        self.velocities[row] = observation.velocities
+        self.neighbours[row] = observation.neighbours
+        self.obstacles[row] = observation.obstacles
+        self.has_action[row] = False
+        self.written += 1
+        return row
+
+    def add_action(self, row: int, actions: np.ndarray, rewards: np.ndarray) -> None:
+        self.actions[row] = actions
+        self.rewards[row] = rewards
+        self.has_action[row] = True
+
+    def __len__(self) -> int:
+        return min(self.written, self.rows) * self.positions.shape[1]
+
+    def sample(self, count: int, rng: np.random.Generator, spec) -> dict[str, np.ndarray]:
+        newest = (self.written - 1) % self.rows
+        valid = np.flatnonzero(self.has_action[: min(self.written, self.rows)])
+        valid = valid[valid != newest]  # its successor is not written yet
+        rows = rng.choice(valid, size=count)
+        streams = rng.integers(0, self.positions.shape[1], size=count)
+        following = (rows + 1) % self.rows
+
+        def observation(r: np.ndarray) -> Observation:
+            maps = self.maps[r, streams].astype(np.float32)
+            return build_observation(
+                maps[:, :, 0], maps[:, :, 1], self.positions[r, streams], self.velocities[r, streams],
+                self.neighbours[r, streams], self.obstacles[r, streams], spec,
+            )
+
+        now, after = observation(rows), observation(following)
+        return {
+            "images": now.images, "velocities": now.velocities.astype(np.float32),
+            "actions": self.actions[rows, streams], "rewards": self.rewards[rows, streams],
+            "next_images": after.images, "next_velocities": after.velocities.astype(np.float32),
+        }
+
+    def state_dict(self) -> dict:
+        return {name: getattr(self, name) for name in
+                ("maps", "positions", "velocities", "neighbours", "obstacles", "actions", "rewards", "has_action",
+                 "written")}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, value in state.items():
+            setattr(self, name, value)
+
+
+# ---------------------------------------------------------------------------------------------
+# Networks and one update.
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Learner:
+    actor: Actor
+    critic: Critic
+    actor_target: Actor
+    critic_target: Critic
+    actor_optimizer: torch.optim.Optimizer
+    critic_optimizer: torch.optim.Optimizer
+
+    @classmethod
+    def create(cls, config: TrainConfig, n_agents: int, device: torch.device) -> "Learner":
+        net = config.network_config()
+        actor, critic = Actor(net).to(device), Critic(n_agents, net).to(device)
+        actor_target, critic_target = Actor(net).to(device), Critic(n_agents, net).to(device)
+        actor_target.load_state_dict(actor.state_dict())
+        critic_target.load_state_dict(critic.state_dict())
+        return cls(
+            actor, critic, actor_target, critic_target,
+            torch.optim.Adam(actor.parameters(), lr=config.actor_lr),
+            torch.optim.Adam(critic.parameters(), lr=config.critic_lr),
+        )
+
+    def modules(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def stack_agents(images: torch.Tensor) -> torch.Tensor:
+    """(B, N, C, H, W) -> (B, N*C, H, W): the critic sees every agent's image on its channels."""
+    return images.flatten(1, 2)
+
+
+def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig) -> dict[str, float]:
+    images, velocities, actions = batch["images"], batch["velocities"], batch["actions"]
+    next_images, next_velocities = batch["next_images"], batch["next_velocities"]
+    b, n = actions.shape[:2]
+
+    def act(actor: Actor, imgs: torch.Tensor, vels: torch.Tensor) -> torch.Tensor:
+        return actor(imgs.flatten(0, 1), vels.flatten(0, 1)).reshape(b, n, 2)
+
+    # Critic: one TD step towards the target networks' bootstrapped value.
+    with torch.no_grad():
+        next_actions = act(learner.actor_target, next_images, next_velocities)
+        next_q = learner.critic_target(stack_agents(next_images), next_velocities.flatten(1), next_actions.flatten(1))
+        target = batch["rewards"][:, None] + config.gamma * next_q
+    q = learner.critic(stack_agents(images), velocities.flatten(1), actions.flatten(1))
+    critic_loss = F.mse_loss(q, target)
+    learner.critic_optimizer.zero_grad()
+    critic_loss.backward()
+    torch.nn.utils.clip_grad_norm_(learner.critic.parameters(), config.grad_clip)
+    learner.critic_optimizer.step()
+
+    # Actor: for each agent i, the buffer's joint action with a^i replaced by the actor's.
+    with torch.no_grad():
+        critic_features = learner.critic.encode(stack_agents(images))
+    pre = learner.actor.preactivation(images.flatten(0, 1), velocities.flatten(0, 1)).reshape(b, n, 2)
+    own = torch.tanh(pre)
+    q_values = []
+    for i in range(n):
+        joint = torch.cat([actions[:, :i], own[:, i:i + 1], actions[:, i + 1:]], dim=1)
+        q_values.append(learner.critic.head(critic_features, velocities.flatten(1), joint.flatten(1)))
+    actor_loss = -torch.stack(q_values).mean() + config.actor_regulariser * (pre**2).mean()
+    learner.actor_optimizer.zero_grad()
+    actor_loss.backward()
+    torch.nn.utils.clip_grad_norm_(learner.actor.parameters(), config.grad_clip)
+    learner.actor_optimizer.step()
+
+    with torch.no_grad():
+        for net, target_net in ((learner.actor, learner.actor_target), (learner.critic, learner.critic_target)):
+            for p, p_target in zip(net.parameters(), target_net.parameters()):
+                p_target.lerp_(p, config.tau)
+    return {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "q_mean": q.mean().item()}
+
+
+# ---------------------------------------------------------------------------------------------
+# The deterministic actor as a Policy, for evaluation during training.
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class ActorPolicy:
+    actor: Actor
+    device: torch.device
+    name: str = "maddpg-actor"
+
+    def reset(self, seed: int | None = None) -> None:
+        """Deterministic and stateless."""
+
+    @torch.no_grad()
+    def act(self, observation: Observation) -> np.ndarray:
+        images = torch.as_tensor(observation.images, device=self.device)
+        velocities = torch.as_tensor(observation.velocities, dtype=torch.float32, device=self.device)
+        lead = images.shape[:-3]
+        out = self.actor(images.reshape((-1,) + images.shape[-3:]), velocities.reshape(-1, 2))
+        return out.reshape(lead + (2,)).cpu().numpy().astype(np.float64)
+
+
+# ---------------------------------------------------------------------------------------------
+# Run state, checkpoints and the training loop.
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class RunState:
+    step: int = 0
+    updates: int = 0
+    episodes: int = 0
+    history: list[dict] = field(default_factory=list)
+
+
+def save_checkpoint(path: Path, config: TrainConfig, learner: Learner, buffer: ReplayBuffer, run: RunState,
+                    rng: np.random.Generator, env: BatchedTargetSearchEnv) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({
+        "config": asdict(config),
+        "networks": {name: module.state_dict() for name, module in learner.modules().items()},
+        "buffer": buffer.state_dict(),
+        "run": asdict(run),
+        "rng": rng.bit_generator.state,
+        "env_rngs": [g.bit_generator.state for g in env._rngs],
+        "torch_rng": torch.get_rng_state(),
+    }, tmp)
+    tmp.replace(path)  # an interrupted save never leaves a half-written checkpoint behind
+
+
+def load_checkpoint(path: Path, device: torch.device) -> dict:
+    try:
+        return torch.load(path, map_location=device, weights_only=False)
+    except Exception as error:
+        raise ValueError(f"{path} is not a readable cfswarm training checkpoint ({error}); "
+                         "start a new run without --resume or point at another checkpoint") from error
+
+
+def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool = True,
+          stop_at: int | None = None) -> RunState:
+    """Train (or resume from out/checkpoint.pt) until config.total_steps, or until `stop_at` steps
+    (the end of the round that reaches it) to split a long run over several sessions."""
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config.torch_threads)
+    device = resolve_device(config.device)
+    env_config = config.env_config()
+    spec = env_config.observation_spec
+    env = BatchedTargetSearchEnv(env_config, batch_size=config.n_envs, seed=config.seed)
+    n_agents = env.n_agents
+    learner = Learner.create(config, n_agents, device)
+    buffer = ReplayBuffer(config.buffer_size, config.n_envs, n_agents, env_config.scenario.n_obstacles,
+                          config.image_size)
+    rng = np.random.default_rng([config.seed, 7])
+    torch.manual_seed(config.seed)
+    run = RunState()
+
+    checkpoint_path = out / CHECKPOINT_NAME
+    if resume and checkpoint_path.exists():
+        saved = load_checkpoint(checkpoint_path, device)
+        if saved["config"] != asdict(config):
+            raise ValueError(f"{checkpoint_path} was written by another configuration; resume with the same one")
+        for name, module in learner.modules().items():
+            module.load_state_dict(saved["networks"][name])
+        buffer.load_state_dict(saved["buffer"])
+        run = RunState(**saved["run"])
+        rng.bit_generator.state = saved["rng"]
+        for g, state in zip(env._rngs, saved["env_rngs"]):
+            g.bit_generator.state = state
+        torch.set_rng_state(saved["torch_rng"])
+    (out / "config.json").write_text(json.dumps(asdict(config), indent=2) + "\n")
+
+    logger = MetricsLogger(out, resume=run.step > 0)
+    bar = ProgressBar(config.total_steps, run.step, enabled=progress)
+    started, steps_at_start = time.perf_counter(), run.step
+    losses: dict[str, float] = {}
+    try:
+        end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
+        while run.step < end:
+            # One round: every environment plays one episode, so checkpoints fall between episodes.
+            observation = env.reset()
+            episode = MetricsAccumulator()
+            for _ in range(config.episode_length):
+                row = buffer.add_observation(observation)
+                if run.step < config.warmup_steps:
+                    actions = rng.uniform(-1.0, 1.0, (config.n_envs, n_agents, 2))
+                else:
+                    actions = ActorPolicy(learner.actor, device).act(observation)
+                    actions = np.clip(actions + rng.normal(0.0, noise_std(config, run.step), actions.shape), -1, 1)
+                result = env.step(actions)
+                buffer.add_action(row, actions, result.reward)
+                episode.add(result.outcome)
+                observation = result.observation
+                before, run.step = run.step, run.step + config.n_envs
+                if run.step >= config.warmup_steps:
+                    for _ in range(config.updates_per_round * (run.step // config.update_every
+                                                               - before // config.update_every)):
+                        batch = {k: torch.as_tensor(v, device=device)
+                                 for k, v in buffer.sample(config.batch_size, rng, spec).items()}
+                        losses = update(learner, batch, config)
+                        run.updates += 1
+                bar.advance(run.step)
+            buffer.add_observation(observation)  # the final observation: a successor only
+            run.episodes += config.n_envs
+
+            record = {"step": run.step, "updates": run.updates, "episodes": run.episodes,
+                      "noise": noise_std(config, run.step),
+                      "steps_per_s": (run.step - steps_at_start) / (time.perf_counter() - started),
+                      **{f"train_{k}": v for k, v in summarise(episode.result(), config.episode_length).items()}, **losses}
+            if run.step % config.eval_every < config.n_envs * config.episode_length or run.step >= config.total_steps:
+                evaluation = run_episodes(ActorPolicy(learner.actor, device), env_config, config.eval_episodes,
+                                          seed=10_000 + config.seed)
+                record.update({f"eval_{k}": v for k, v in summarise(evaluation, config.episode_length).items()})
+            run.history.append(record)
+            logger.write(record)
+            bar.describe(record)
+            if run.step % config.checkpoint_every < config.n_envs * config.episode_length or run.step >= end:
+                save_checkpoint(checkpoint_path, config, learner, buffer, run, rng, env)
+    finally:
+        bar.close()
+        logger.close()
+    plot_learning_curves({config.encoder: run.history}, out / "learning_curve.png")
+    return run
+
+
+def summarise(metrics: EpisodeMetrics, episode_length: int) -> dict[str, float]:
+    """Means over episodes; the episodic return is the sum of the T step rewards."""
+    means = {name: metrics.mean(name) for name in ("r_avg", "d_final", "cr_aa", "cr_ao")}
+    return means | {"return": means["r_avg"] * episode_length}
+
+
+# ---------------------------------------------------------------------------------------------
+# Export a checkpoint's actor in the exported-policy format (policy/export.py).
+# ---------------------------------------------------------------------------------------------
+def export_checkpoint(checkpoint: Path, out: Path) -> ExportedFiles:
+    saved = load_checkpoint(checkpoint, torch.device("cpu"))
+    config = TrainConfig.from_dict(saved["config"])
+    actor = Actor(config.network_config())
+    actor.load_state_dict(saved["networks"]["actor"])
+    env_config = config.env_config()
+    metadata = PolicyMetadata(
+        observation=env_config.observation_spec,
+        action_scale=env_config.physics.accel,
+        max_speed=env_config.physics.max_speed,
+        network=config.network_config().to_dict(),
+        training={"trainer": asdict(config), "environment": env_config.to_dict(),
+                  "environment_hash": env_config.digest(), "steps": saved["run"]["step"],
+                  "updates": saved["run"]["updates"]},
+    )
+    return export_actor(actor, out, metadata)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reporting: CSV + TensorBoard, a rich progress bar, the learning-curve PNG.
+# ---------------------------------------------------------------------------------------------
+class MetricsLogger:
+    """Appends one row per round to metrics.csv and, when tensorboard is installed, to TensorBoard."""
+
+    def __init__(self, out: Path, resume: bool):
+        self.path = out / METRICS_NAME
+        self.rows = list(csv.DictReader(self.path.open())) if resume and self.path.exists() else []
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            self.tensorboard = SummaryWriter(str(out / "tensorboard"))
+        except ImportError:
+            self.tensorboard = None
+
+    def write(self, record: dict) -> None:
+        self.rows.append(record)
+        columns = list(dict.fromkeys(key for row in self.rows for key in row))
+        with self.path.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, columns)
+            writer.writeheader()
+            writer.writerows(self.rows)
+        if self.tensorboard is not None:
+            for key, value in record.items():
+                if key != "step":
+                    self.tensorboard.add_scalar(key, float(value), record["step"])
+
+    def close(self) -> None:
+        if self.tensorboard is not None:
+            self.tensorboard.close()
+
+
+class ProgressBar:
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.progress = None
+        if enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+            self.progress = Progress(TextColumn("[bold]train"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                                     TimeRemainingColumn(), TextColumn("{task.description}"))
+            self.task = self.progress.add_task("", total=total, completed=done)
+            self.progress.start()
+
+    def advance(self, step: int) -> None:
+        if self.progress is not None:
+            self.progress.update(self.task, completed=step)
+
+    def describe(self, record: dict) -> None:
+        if self.progress is not None:
+            text = f"r_avg {record['train_r_avg']:.3f}"
+            if "eval_r_avg" in record:
+                text += f"  eval {record['eval_r_avg']:.3f} d_final {record['eval_d_final']:.2f}"
+            self.progress.update(self.task, description=text)
+
+    def close(self) -> None:
+        if self.progress is not None:
+            self.progress.stop()
+
+
+def plot_learning_curves(histories: dict[str, list[dict]], path: Path) -> None:
+    """Episodic return, final distance and collision rate against steps; one line per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (("return", "episodic return (sum of step rewards)"), ("d_final", "d_final"), ("collisions", "collision rate"))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for label, history in histories.items():
+        steps = [row["step"] for row in history]
+        for ax, (key, title) in zip(axes, panels):
+            for prefix, style in (("train_", "-"), ("eval_", "o--")):
+                if key == "collisions":
+                    values = [row.get(f"{prefix}cr_aa", np.nan) + row.get(f"{prefix}cr_ao", np.nan) for row in history]
+                else:
+                    values = [row.get(f"{prefix}{key}", np.nan) for row in history]
+                ax.plot(steps, values, style, label=f"{label} ({prefix.rstrip('_')})", markersize=3)
+            ax.set_title(title)
+            ax.set_xlabel("environment steps")
+            ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

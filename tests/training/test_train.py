@@ -1,0 +1,100 @@
+"""MADDPG training smoke tests: finite losses, exact resume, export round trip, clear refusals."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from cfswarm.policy.observation import Observation
+from cfswarm.policy.runtime import load_policy
+from cfswarm.policy.train import CHECKPOINT_NAME, ActorPolicy, ReplayBuffer, TrainConfig, export_checkpoint, load_checkpoint, train
+
+TINY = TrainConfig(
+    total_steps=3 * 4 * 10, n_envs=4, episode_length=10, image_size=16, buffer_size=400, batch_size=16,
+    warmup_steps=40, update_every=8, eval_every=40, eval_episodes=4, checkpoint_every=40,
+)
+
+
+def test_smoke_run_updates_with_finite_losses(tmp_path):
+    run = train(TINY, tmp_path, progress=False)
+    assert run.step == TINY.total_steps and run.episodes == 12
+    # one update at every multiple of update_every from the end of warm-up on, both ends included
+    assert run.updates == (TINY.total_steps - TINY.warmup_steps) // TINY.update_every + 1
+    last = run.history[-1]
+    for key in ("critic_loss", "actor_loss", "q_mean", "eval_r_avg", "eval_d_final"):
+        assert math.isfinite(last[key]), key
+    assert 0.0 <= last["eval_r_avg"] <= 1.0
+    for name in ("metrics.csv", "learning_curve.png", CHECKPOINT_NAME, "config.json"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+def test_interrupted_run_resumes_to_the_same_state(tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    train(TINY, straight, progress=False)
+    first = train(TINY, split, progress=False, stop_at=80)
+    assert first.step == 80
+    train(TINY, split, resume=True, progress=False)
+    a = load_checkpoint(straight / CHECKPOINT_NAME, torch.device("cpu"))
+    b = load_checkpoint(split / CHECKPOINT_NAME, torch.device("cpu"))
+    def without_timing(run):  # steps per second is wall-clock, everything else must match
+        return {**run, "history": [{k: v for k, v in row.items() if k != "steps_per_s"} for row in run["history"]]}
+
+    assert without_timing(a["run"]) == without_timing(b["run"])
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        for key, value in a["networks"][net].items():
+            assert torch.equal(value, b["networks"][net][key]), f"{net}.{key} differs after resume"
+    assert np.array_equal(a["buffer"]["maps"], b["buffer"]["maps"])
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+    train(TINY, tmp_path, progress=False, stop_at=40)
+    with pytest.raises(ValueError, match="another configuration"):
+        train(replace(TINY, seed=2), tmp_path, resume=True, progress=False)
+
+
+def test_corrupt_checkpoint_is_refused_clearly(tmp_path):
+    path = tmp_path / CHECKPOINT_NAME
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable cfswarm training checkpoint"):
+        load_checkpoint(path, torch.device("cpu"))
+
+
+def test_export_round_trip_matches_the_trained_actor(tmp_path):
+    train(TINY, tmp_path / "run", progress=False, stop_at=40)
+    files = export_checkpoint(tmp_path / "run" / CHECKPOINT_NAME, tmp_path / "policy")
+    env_spec = TINY.env_config().observation_spec
+    rng = np.random.default_rng(0)
+    n, size = 3, TINY.image_size
+    observation = Observation(
+        images=rng.uniform(-1, 1, (n, 3, size, size)).astype(np.float32), velocities=rng.uniform(-0.1, 0.1, (n, 2)),
+        gp_mean=np.zeros((n, size, size)), gp_std=np.zeros((n, size, size)), positions=np.zeros((n, 2)),
+        neighbours=np.zeros((n, n), bool), obstacles=np.zeros((2, 2)), spec=env_spec,
+    )
+    from cfswarm.policy.networks import Actor
+
+    actor = Actor(TINY.network_config())
+    actor.load_state_dict(load_checkpoint(tmp_path / "run" / CHECKPOINT_NAME, torch.device("cpu"))["networks"]["actor"])
+    eager = ActorPolicy(actor.eval(), torch.device("cpu")).act(observation)
+    for backend in ("torchscript", "onnx"):
+        loaded = load_policy(files.metadata, expected=env_spec, backend=backend)
+        assert np.abs(loaded.act(observation) - eager).max() < 1e-5, backend
+
+
+def test_replay_buffer_never_samples_a_row_without_its_successor():
+    buffer = ReplayBuffer(capacity=12, n_streams=2, n_agents=1, n_obstacles=0, image_size=8)
+    spec = replace(TINY.env_config().observation_spec, image_size=8)
+    for step in range(9):  # rows 0..5 (ring of 6), the newest row has no successor yet
+        observation = Observation(
+            images=np.zeros((2, 1, 3, 8, 8), np.float32), velocities=np.zeros((2, 1, 2)),
+            gp_mean=np.full((2, 1, 8, 8), step / 10, float), gp_std=np.zeros((2, 1, 8, 8)), positions=np.zeros((2, 1, 2)),
+            neighbours=np.zeros((2, 1, 1), bool), obstacles=np.zeros((2, 0, 2)), spec=spec,
+        )
+        row = buffer.add_observation(observation)
+        buffer.add_action(row, np.full((2, 1, 2), step / 10), np.zeros(2))
+    batch = buffer.sample(200, np.random.default_rng(1), spec)
+    now, after = batch["images"][:, 0, 0, 0, 0] * 10, batch["next_images"][:, 0, 0, 0, 0] * 10  # the step numbers
+    assert np.allclose(after, now + 1, atol=0.01), "a sampled transition's next observation is not the following step"
+    assert now.max() < 7.5 and now.min() > 2.5, "sampled a row that was overwritten or has no successor"
+    assert np.allclose(batch["actions"][:, 0, 0] * 10, now, atol=0.01), "an action was paired with another step"
