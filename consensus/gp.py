@@ -175,6 +175,8 @@ class GridProjector:
         self._rows = basis.index_y[:, None] * k + basis.index_y[None, :]
         self._cols = basis.index_x[:, None] * k + basis.index_x[None, :]
         self.residual = grid.image(basis.truncation_residual(grid.points))
+        for array in (self._u, self._v, self._u2, self._v2, self._cell, self._rows, self._cols, self.residual):
+            array.flags.writeable = False  # shared by every team and node through grid_projector()
 
     def mean(self, post: Posterior) -> np.ndarray:
         """(..., E) coefficients -> (..., H, W) mean maps."""

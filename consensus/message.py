@@ -76,10 +76,15 @@ class GPStateMessage:
 
     def validate(self, dim: int) -> None:
         """Raise MessageError unless this is a version-1 state of basis dimension `dim` with finite sums."""
+        if not all(isinstance(v, (int, np.integer)) for v in (self.sender, self.sample_count, self.t_ns, self.version)):
+            raise MessageError("malformed", "sender, sample_count, t_ns and version must be integers")
         if self.version != PROTOCOL_VERSION:
             raise MessageError("version", f"sender {self.sender} speaks version {self.version}, this node {PROTOCOL_VERSION}")
-        upper = np.asarray(self.sums_upper)
-        vector = np.asarray(self.vector)
+        try:
+            upper = np.asarray(self.sums_upper, dtype=np.float64)
+            vector = np.asarray(self.vector, dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise MessageError("malformed", f"sender {self.sender} sent sums that are not numbers ({error})") from None
         if upper.shape != (upper_size(dim),) or vector.shape != (dim,):
             raise MessageError(
                 "shape",

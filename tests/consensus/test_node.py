@@ -112,7 +112,8 @@ def test_invalid_messages_are_refused_counted_and_logged_and_the_node_goes_on(rn
         _valid(0, rng),  # own_sender
         _valid(3, rng),  # duplicate_sender ...
         _valid(3, rng),  # ... twice in one round
-        _valid(2, rng).encode(),  # not_neighbour (no weight for 2)... see weights below
+        _valid(2, rng).encode(),  # not_neighbour (no weight for 2 in this round)
+        _corrupt(_valid(1, rng), sums_upper=np.array(["a"] * 820)),  # malformed (not numbers)
     ]
     weights = {1: 0.25, 3: 0.25}
     before = node.sums.matrix.copy()
@@ -123,7 +124,7 @@ def test_invalid_messages_are_refused_counted_and_logged_and_the_node_goes_on(rn
         "non_finite": 2,
         "shape": 1,
         "version": 2,
-        "malformed": 2,
+        "malformed": 3,
         "unknown_sender": 1,
         "own_sender": 1,
         "duplicate_sender": 2,

@@ -149,6 +149,14 @@ def test_late_joiner_and_drop_out(rng, reference_gp):
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(std))
 
 
+def test_non_finite_readings_are_not_fused(rng):
+    team = GPTeam(3)
+    positions = np.array([[0.0, 0.0], [np.nan, 0.1], [0.3, 0.3]])
+    team.fuse(positions, np.array([1.0, 0.5, np.inf]))
+    assert team.sums.samples.tolist() == [1, 0, 0]
+    assert np.all(np.isfinite(team.sums.matrix)) and np.all(team.sums.matrix[1:] == 0)
+
+
 def test_batched_environments_match_separate_teams_and_reset_is_selective(rng):
     batch, n = 3, 4
     team = GPTeam(n, (batch,))
@@ -170,6 +178,9 @@ def test_batched_environments_match_separate_teams_and_reset_is_selective(rng):
         single_mean, single_std = single.maps(GRID)
         np.testing.assert_allclose(mean[b], single_mean, atol=1e-12)
         np.testing.assert_allclose(std[b], single_std, atol=1e-12)
+    point_mean, point_std = team.predict(GRID.points)
+    np.testing.assert_allclose(GRID.image(point_mean), mean, atol=1e-12)
+    np.testing.assert_allclose(GRID.image(point_std), std, atol=1e-12)
     kept = team.sums.matrix[1:].copy()
     team.reset(np.array([True, False, False]))
     assert np.all(team.sums.matrix[0] == 0) and np.all(team.sums.samples[0] == 0)
