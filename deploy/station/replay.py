@@ -10,6 +10,7 @@ means bit-identical). The first difference is reported by topic, time, step, age
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -61,6 +62,7 @@ class ReplayReport:
     divergence: Divergence | None = None
     log_span_s: float = 0.0
     wall_s: float = 0.0
+    truncated_tail: bool = False  # the log's last tick was cut short (a recovered log): not compared
 
     @property
     def speed(self) -> float:
@@ -161,6 +163,7 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
     telemetry = [Telemetry(t_ns=0, connected=False) for _ in names]
     operator = Operator.NONE
     first = None
+    last_t = max(by_time, default=None)
     for t in sorted(by_time):
         messages = by_time[t]
         for item in messages.get(topics.TELEMETRY, ()):
@@ -184,17 +187,21 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
             replayed = produced.get(topic)
             if recorded is None and replayed is None:
                 continue
+            if recorded is None and t == last_t:  # the writer died mid-tick: nothing recorded to compare
+                report.truncated_tail = True
+                continue
             report.compared[topic] += 1
             difference = _first_difference(recorded or {}, replayed or {})
             if difference is not None:
-                agent = difference[0].split(".")[1] if difference[0].startswith("agents.") else None
+                named = re.match(r"agents\.([^.\[]+)", difference[0])
+                agent = named.group(1) if named else None
                 step = (recorded or replayed).get("step")
                 report.divergence = Divergence(topic, (t - first) / 1e9, step, agent, *difference)
                 report.wall_s = time.perf_counter() - started
                 report.log_span_s = (t - first) / 1e9
                 return report
     report.wall_s = time.perf_counter() - started
-    report.log_span_s = 0.0 if first is None else (max(by_time) - first) / 1e9
+    report.log_span_s = 0.0 if first is None else (last_t - first) / 1e9
     if report.ticks == 0:
         raise ReplayError(f"{path} holds no ticks (no {topics.TRACKER} messages): nothing to replay")
     return report

@@ -1,0 +1,154 @@
+"""Flight logs of the real stack: bit-exact replay, a divergence named, a killed ground station (its
+Crazyflies stop within about a second, its log is recovered and replays), damaged logs refused."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from cfswarm.deploy.config import config_to_dict, default_dry_run_config_path, load_config
+from cfswarm.deploy.radio.factory import VehicleSwarm
+from cfswarm.deploy.recording.recover import recover_log
+from cfswarm.deploy.station import replay as replay_module
+from cfswarm.deploy.station.replay import ReplayError, replay
+from cfswarm.deploy.station.runner import fly, mocap_source
+from cfswarm.deploy.station.virtual_lab import VirtualLab
+
+pytestmark = pytest.mark.slow
+
+STATION_CHILD = """
+import json, sys
+from pathlib import Path
+from cfswarm.deploy.config import parse_config
+from cfswarm.deploy.radio.factory import VehicleSwarm
+from cfswarm.deploy.station.runner import fly, mocap_source
+
+cfg = parse_config(json.loads(Path(sys.argv[1]).read_text()))
+source = mocap_source(cfg)
+
+def progress(output):
+    if output.policy_step is not None:
+        print(f"step {output.policy_step.step}", flush=True)
+
+with VehicleSwarm(cfg.vehicles, sys.argv[3]) as swarm:
+    fly(cfg, swarm, source, "test", Path(sys.argv[2]), show_view=False, on_tick=progress)
+"""
+
+
+def short_config(duration_s: float):
+    cfg = load_config(default_dry_run_config_path())
+    return dataclasses.replace(cfg, mission=dataclasses.replace(
+        cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0, land_duration_s=1.0))
+
+
+def digest(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def flight_log(tmp_path_factory, toc_cache):
+    path = tmp_path_factory.mktemp("flight") / "flight.mcap"
+    with VirtualLab(short_config(2.0)) as lab:
+        source = mocap_source(lab.cfg)
+        try:
+            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
+                summary = fly(lab.cfg, swarm, source, "test", path, show_view=False)
+        finally:
+            source.close()
+    assert summary.ok, summary.events
+    return path
+
+
+def test_replay_is_bit_identical_and_fast(flight_log):
+    report = replay(flight_log)
+    assert report.identical, report.divergence
+    assert report.compared["/gp/state"] == report.steps == 10
+    assert report.compared["/setpoint"] > 10
+    assert report.speed > 2.0  # the benchmark measures it properly; this only catches a collapse
+
+
+def test_a_changed_pipeline_is_caught_at_its_first_divergence(flight_log, monkeypatch):
+    from cfswarm.policy.baselines import RandomPolicy
+    from cfswarm.policy.observation import ObservationSpec
+
+    monkeypatch.setattr(replay_module, "make_policy", lambda cfg, seed: (RandomPolicy(seed), ObservationSpec()))
+    report = replay(flight_log)
+    assert not report.identical
+    divergence = report.divergence
+    # The GP states of step 0 are computed before the policy acts, so they still agree.
+    assert (divergence.topic, divergence.step) == ("/action", 0)
+    assert divergence.agent == "cf1" and divergence.path == "agents.cf1[0]"
+    assert "first divergence: /action" in str(divergence) and "step 0" in str(divergence)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "corrupt"])
+def test_a_damaged_log_is_refused_clearly_and_left_as_it_was(flight_log, tmp_path, damage):
+    bad = tmp_path / f"{damage}.mcap"
+    data = bytearray(flight_log.read_bytes())
+    if damage == "truncated":
+        data = data[: len(data) // 2]
+    else:  # zero bytes inside the compressed records of a chunk in the middle of the flight
+        with flight_log.open("rb") as stream:
+            chunks = sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+        chunk = chunks[len(chunks) // 2]
+        middle = chunk.chunk_start_offset + chunk.chunk_length // 2
+        data[middle:middle + 256] = bytes(256)
+    bad.write_bytes(bytes(data))
+    before, listing = digest(bad), sorted(os.listdir(tmp_path))
+    with pytest.raises(ReplayError) as info:
+        replay(bad)
+    message = str(info.value)
+    assert str(bad) in message
+    assert "recover" in message or "corrupt" in message, message
+    assert digest(bad) == before and sorted(os.listdir(tmp_path)) == listing
+
+
+def test_killed_station_stops_every_crazyflie_within_a_second_and_its_log_is_recovered(tmp_path, toc_cache, caplog):
+    caplog.set_level(logging.WARNING, logger="cfswarm.deploy.virtual")
+    log_path = tmp_path / "killed.mcap"
+    with VirtualLab(short_config(6.0)) as lab:
+        config_file = tmp_path / "config.json"
+        config_file.write_text(json.dumps(config_to_dict(lab.cfg)))
+        child = subprocess.Popen([sys.executable, "-c", STATION_CHILD, str(config_file), str(log_path), str(toc_cache)],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            for line in child.stdout:
+                if line.strip() == "step 5":
+                    break
+            else:
+                pytest.fail(f"the station never reached step 5: {child.stderr.read()}")
+            assert all(cf.is_flying for cf in lab.swarm.crazyflies)
+            child.kill()
+            killed = time.monotonic()
+            child.wait(5)
+            while not all(cf.is_locked for cf in lab.swarm.crazyflies) and time.monotonic() - killed < 3.0:
+                time.sleep(0.01)
+            stopped_after = time.monotonic() - killed
+        finally:
+            if child.poll() is None:
+                child.kill()
+            child.stdout.close()
+            child.stderr.close()
+        assert all(cf.is_locked for cf in lab.swarm.crazyflies)
+    # The e-stop watchdog (1 s after the last keep-alive, sent every 0.25 s) stops them, not the 2 s
+    # setpoint watchdog.
+    assert 0.7 <= stopped_after <= 1.6, stopped_after
+    assert sum("emergency-stop watchdog expired" in r.getMessage() for r in caplog.records) == 3
+
+    with pytest.raises(ReplayError, match="recover"):
+        replay(log_path)
+    recovered = recover_log(log_path, tmp_path / "recovered.mcap")
+    assert recovered.messages > 100
+    report = replay(recovered.output)
+    assert report.divergence is None, report.divergence
+    assert report.steps >= 4  # at most about a second of the flight was lost with the writer
