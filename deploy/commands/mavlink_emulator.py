@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bodies", default=None,
                         help="comma-separated rigid-body names on the truth board, one per vehicle (default mav1..)")
     parser.add_argument("--duration", type=float, default=0.0, help="seconds to run (default: until Ctrl-C)")
+    parser.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
+                        help="autopilot behaviour: PX4 OFFBOARD rules (default) or ArduCopter GUIDED")
     parser.add_argument("--seed", type=int, default=0, help="seed of estimator drift and link faults")
 
 
@@ -48,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
             board = TruthBoard.attach(args.truth_block)
         bodies = args.bodies.split(",") if args.bodies else None
         emulator = MavlinkEmulator(args.count, args.base_port, args.host, signing_keys=keys, truth_board=board,
-                                   body_names=bodies, faults=faults, seed=args.seed)
+                                   body_names=bodies, faults=faults, seed=args.seed,
+                                   flavour=args.flavour)
         emulator.start()
     except (ValueError, OSError) as exc:
         print(f"mavlink-emulator: {exc}", file=sys.stderr)

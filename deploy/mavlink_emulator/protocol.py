@@ -100,6 +100,9 @@ class Px4Autopilot:
     component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1
     counters: VehicleCounters = field(default_factory=VehicleCounters)
 
+    AUTOPILOT = mavlink.MAV_AUTOPILOT_PX4
+    ARMING_NEEDS_STREAM = True  # arming in OFFBOARD needs a live setpoint stream
+
     def __post_init__(self) -> None:
         self.boot_t = time.monotonic()
         self.armed = False
@@ -126,6 +129,20 @@ class Px4Autopilot:
     @property
     def mode_name(self) -> str:
         return MODE_NAMES.get(self.mode, f"{self.mode}")
+
+    def custom_mode(self) -> int:
+        main, sub = self.mode
+        return (main << 16) | (sub << 24)
+
+    def _decode_mode(self, p: tuple[float, ...]) -> tuple[int, int] | None:
+        """DO_SET_MODE param2/param3 (PX4 main and sub mode) -> a mode, None if unknown."""
+        mode = (_flag(p[1]), _flag(p[2]))
+        return mode if mode in MODE_NAMES else None
+
+    def _external_control_refusal(self, now: float) -> str | None:
+        if not self.offboard_ready(now):
+            return "Switching to OFFBOARD denied: no setpoint stream (> 2 Hz for 1 s)"
+        return None
 
     def position_valid(self, now: float) -> bool:
         return self.last_vision_t is not None and now - self.last_vision_t < self.params.position_timeout_s
@@ -215,7 +232,8 @@ class Px4Autopilot:
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             if not _flag(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return mavlink.MAV_RESULT_UNSUPPORTED
-            return self._set_mode((_flag(p[1]), _flag(p[2])), now)
+            mode = self._decode_mode(p)
+            return mavlink.MAV_RESULT_UNSUPPORTED if mode is None else self._set_mode(mode, now)
         if command == mavlink.MAV_CMD_NAV_LAND:
             return self._set_mode(LAND, now)
         if command == mavlink.MAV_CMD_NAV_TAKEOFF:
@@ -236,7 +254,7 @@ class Px4Autopilot:
         if not force and not self.position_valid(now):
             self._say("Arming denied: no local position (is the mocap pose streaming?)")
             return mavlink.MAV_RESULT_DENIED
-        if not force and self.mode == OFFBOARD and not self.stream_live(now):
+        if not force and self.mode == OFFBOARD and self.ARMING_NEEDS_STREAM and not self.stream_live(now):
             self._say("Arming denied: no offboard setpoints")
             return mavlink.MAV_RESULT_DENIED
         self.armed = True
@@ -259,12 +277,11 @@ class Px4Autopilot:
         self.takeoff_target_z = None
 
     def _set_mode(self, mode: tuple[int, int], now: float) -> int:
-        if mode not in MODE_NAMES:
-            return mavlink.MAV_RESULT_UNSUPPORTED
-        if mode == OFFBOARD and not self.offboard_ready(now):
-            self._say("Switching to OFFBOARD denied: no setpoint stream (> 2 Hz for 1 s)")
+        refusal = self._external_control_refusal(now) if mode == OFFBOARD else None
+        if refusal is not None:
+            self._say(refusal)
             return mavlink.MAV_RESULT_DENIED
-        if mode in (LOITER, POSCTL, LAND, TAKEOFF) and mode != self.mode:
+        if mode != self.mode:
             self.hold_position = self.airframe.estimated_position.copy()
         if mode == TAKEOFF:
             return self._takeoff(math.nan, now)
@@ -320,15 +337,21 @@ class Px4Autopilot:
                 self._send_telemetry(message_id, now)
 
     def _failsafes(self, now: float) -> None:
+        self._setpoint_failsafe(now)
+        if self.armed and not self.airframe.on_ground and not self.position_valid(now) and self.mode != LAND:
+            self._say("Failsafe: no local position, landing")
+            self.mode = LAND
+            self.hold_position = self.airframe.estimated_position.copy()
+
+    def _setpoint_failsafe(self, now: float) -> None:
         if self.mode == OFFBOARD and (self.setpoint is None
                                       or now - self.setpoint.t > self.params.offboard_loss_timeout_s):
             self._say("Failsafe: offboard setpoints lost, holding position")
             self.mode = LOITER
             self.hold_position = self.airframe.estimated_position.copy()
-        if self.armed and not self.airframe.on_ground and not self.position_valid(now) and self.mode != LAND:
-            self._say("Failsafe: no local position, landing")
-            self.mode = LAND
-            self.hold_position = self.airframe.estimated_position.copy()
+
+    def _tracks_setpoints(self) -> bool:
+        return self.mode == OFFBOARD and self.setpoint is not None
 
     def _control(self, now: float) -> tuple[np.ndarray | None, float]:
         """Velocity command (NED) and yaw rate from the mode; None when the motors are off."""
@@ -336,16 +359,16 @@ class Px4Autopilot:
             return None, 0.0
         estimate = self.airframe.estimated_position
         gain = self.params.position_gain
-        if self.mode == OFFBOARD and self.setpoint is not None:
+        if self.takeoff_target_z is None and self.mode != LAND and self._tracks_setpoints():
             return self._track(self.setpoint, estimate)
         hold = self.hold_position if self.hold_position is not None else estimate
         command = gain * (hold - estimate)
         if self.mode == LAND:
             command[2] = self.params.land_speed_m_s
-        elif self.mode == TAKEOFF and self.takeoff_target_z is not None:
+        elif self.takeoff_target_z is not None:
             command[2] = float(np.clip(gain * (self.takeoff_target_z - estimate[2]),
                                        -self.params.takeoff_speed_m_s, self.params.takeoff_speed_m_s))
-        elif self.airframe.on_ground and self.mode != TAKEOFF:
+        elif self.airframe.on_ground:
             command[2] = 0.2  # idle on the ground: pressed down, not climbing
         return command, 0.0
 
@@ -370,9 +393,9 @@ class Px4Autopilot:
 
     def _after_step(self, now: float) -> None:
         frame = self.airframe
-        if self.mode == TAKEOFF and self.takeoff_target_z is not None \
-                and abs(frame.estimated_position[2] - self.takeoff_target_z) < 0.1:
-            self.mode = LOITER
+        if self.takeoff_target_z is not None and abs(frame.estimated_position[2] - self.takeoff_target_z) < 0.1:
+            if self.mode == TAKEOFF:
+                self.mode = LOITER
             self.hold_position = frame.estimated_position.copy()
             self.takeoff_target_z = None
         if not self.armed:
@@ -389,10 +412,6 @@ class Px4Autopilot:
 
     # ----------------------------------------------------------------- telemetry
 
-    def custom_mode(self) -> int:
-        main, sub = self.mode
-        return (main << 16) | (sub << 24)
-
     def announce(self) -> None:
         """A ground station appeared: send every stream at the next tick instead of up to 1 s later."""
         for message_id in self._next_due:
@@ -404,7 +423,7 @@ class Px4Autopilot:
         if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
             state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-            self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+            self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, self.AUTOPILOT, base,
                                                         self.custom_mode(), state, 3))
         elif message_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v = frame.estimated_position, frame.estimated_velocity
@@ -426,3 +445,52 @@ _HANDLERS: dict[str, Callable[[Px4Autopilot, mavlink.MAVLink_message, float], No
     "COMMAND_LONG": Px4Autopilot._on_command_long,
     "TIMESYNC": Px4Autopilot._on_timesync,
 }
+
+
+# ArduCopter custom modes (HEARTBEAT custom_mode and DO_SET_MODE param2), onto the internal modes.
+_COPTER_MODES = {0: POSCTL, 4: OFFBOARD, 5: LOITER, 9: LAND}  # STABILIZE, GUIDED, LOITER, LAND
+_COPTER_NAMES = {POSCTL: "STABILIZE", OFFBOARD: "GUIDED", LOITER: "LOITER", LAND: "LAND"}
+_GUIDED_VELOCITY_TIMEOUT_S = 3.0  # ArduCopter stops a velocity command not renewed within 3 s
+
+
+class ArduCopterAutopilot(Px4Autopilot):
+    """ArduCopter's differences, enough to fly the link's ArduPilot path against a peer.
+
+    GUIDED is entered at any time (no stream needed), a landed vehicle in GUIDED ignores setpoints until
+    MAV_CMD_NAV_TAKEOFF has lifted it (and keeps climbing while setpoints arrive), and a stale velocity
+    command makes it stop and hold in GUIDED rather than change mode.
+    """
+
+    AUTOPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    ARMING_NEEDS_STREAM = False
+
+    @property
+    def mode_name(self) -> str:
+        return _COPTER_NAMES.get(self.mode, f"{self.mode}")
+
+    def custom_mode(self) -> int:
+        return next((number for number, mode in _COPTER_MODES.items() if mode == self.mode), 0)
+
+    def _decode_mode(self, p: tuple[float, ...]) -> tuple[int, int] | None:
+        return _COPTER_MODES.get(_flag(p[1]))
+
+    def _external_control_refusal(self, now: float) -> str | None:
+        return None
+
+    def _takeoff(self, altitude: float, now: float) -> int:
+        if not self.armed or self.mode != OFFBOARD:
+            return mavlink.MAV_RESULT_DENIED  # ArduCopter takes off by command in GUIDED only
+        height = altitude if _is_set(altitude) and altitude > 0 else self.params.takeoff_height_m
+        self.hold_position = self.airframe.estimated_position.copy()
+        self.takeoff_target_z = -height
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _setpoint_failsafe(self, now: float) -> None:
+        sp = self.setpoint
+        if (self.mode == OFFBOARD and sp is not None and not sp.type_mask & 0b111000
+                and now - sp.t > _GUIDED_VELOCITY_TIMEOUT_S):
+            self.setpoint = None  # stop and hold where it is
+            self.hold_position = self.airframe.estimated_position.copy()
+
+    def _tracks_setpoints(self) -> bool:
+        return self.mode == OFFBOARD and self.setpoint is not None and not self.airframe.on_ground

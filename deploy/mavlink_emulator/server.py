@@ -1,4 +1,4 @@
-"""N emulated PX4 vehicles on loopback UDP, one system id and port each, served by one thread.
+"""N emulated PX4 (or ArduCopter) vehicles on loopback UDP, one system id and port each, served by one thread.
 
 Like PX4 SITL's MAVLink instance, each vehicle listens on its own UDP port and answers the address it
 last heard a valid packet from, so a ground station connects with `udpout:127.0.0.1:<port>` and must
@@ -21,7 +21,7 @@ from typing import Sequence
 from pymavlink.dialects.v20 import common as mavlink
 
 from cfswarm.deploy.mavlink_emulator.faults import FaultConfig, FaultyLink
-from cfswarm.deploy.mavlink_emulator.protocol import AutopilotParams, Px4Autopilot
+from cfswarm.deploy.mavlink_emulator.protocol import ArduCopterAutopilot, AutopilotParams, Px4Autopilot
 from cfswarm.deploy.mavlink_emulator.vehicle import Airframe, AirframeParams
 from cfswarm.deploy.radio import frames
 from cfswarm.mocap.frame import BodyPose
@@ -37,6 +37,9 @@ class SigningCounts:
     accepted: int
     bad_signature: int
     unsigned: int
+
+
+AUTOPILOTS = {"px4": Px4Autopilot, "ardupilot": ArduCopterAutopilot}
 
 
 class _Outbox:
@@ -57,7 +60,7 @@ class EmulatedVehicle:
     """One vehicle: its socket, MAVLink codec (with signing), link faults, autopilot and airframe."""
 
     def __init__(self, system_id: int, sock: socket.socket, airframe: Airframe, params: AutopilotParams,
-                 signing_key: bytes | None, faults: FaultConfig, seed: int):
+                 signing_key: bytes | None, faults: FaultConfig, seed: int, flavour: str = "px4"):
         self.system_id = system_id
         self.socket = sock
         self.port = sock.getsockname()[1]
@@ -74,7 +77,7 @@ class EmulatedVehicle:
             signing.sign_outgoing = True
             signing.allow_unsigned_callback = _reject_unsigned
             signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100_000)
-        self.autopilot = Px4Autopilot(system_id, airframe, params, self.codec.send)
+        self.autopilot = AUTOPILOTS[flavour](system_id, airframe, params, self.codec.send)
         self.gcs_address: tuple[str, int] | None = None
         self._now = time.monotonic()
         self.malformed = 0
@@ -194,7 +197,10 @@ def _drop_partial_packet(codec: mavlink.MAVLink) -> None:
 
 
 class MavlinkEmulator:
-    """In-process emulator of `count` PX4 vehicles (system ids 1..count) for tests and the dry-run."""
+    """In-process emulator of `count` vehicles (system ids 1..count) for tests and the dry-run.
+
+    flavour "px4" (the default) behaves as PX4; "ardupilot" as ArduCopter in GUIDED (protocol.py).
+    """
 
     def __init__(
         self,
@@ -211,9 +217,13 @@ class MavlinkEmulator:
         airframe_params: AirframeParams = AirframeParams(),
         tick_hz: float = 100.0,
         seed: int = 0,
+        flavour: str = "px4",
     ):
         if count < 1:
             raise ValueError("the MAVLink emulator needs count >= 1 vehicles")
+        if flavour not in AUTOPILOTS:
+            raise ValueError(f"flavour {flavour!r} is not one of {sorted(AUTOPILOTS)}")
+        self.flavour = flavour
         if not ipaddress.ip_address(socket.gethostbyname(host)).is_loopback:
             raise ValueError(f"the MAVLink emulator serves loopback only; {host!r} is not a loopback address")
         if base_port and not 1024 <= base_port <= 65535 - count:
@@ -282,7 +292,7 @@ class MavlinkEmulator:
                 north, east, down = frames.enu_to_ned(self._positions[i])
                 airframe = Airframe((north, east, down), 0.0, self._airframe_params, seed=self._seed * 1000 + i)
                 vehicle = EmulatedVehicle(i + 1, sock, airframe, self._autopilot_params, self._keys[i],
-                                          self._faults[i], seed=self._seed * 1000 + i)
+                                          self._faults[i], seed=self._seed * 1000 + i, flavour=self.flavour)
                 vehicle.faults = self._faults[i]
                 self.vehicles.append(vehicle)
                 self._selector.register(sock, selectors.EVENT_READ, vehicle)

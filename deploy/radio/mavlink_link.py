@@ -573,7 +573,9 @@ class MavlinkLink:
             self._hold(HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, end_ned), here_ned,
                                     time.monotonic(), duration_s))
             return
-        generation = self._hold(hold_here)
+        # PX4 needs the stream before OFFBOARD; ArduCopter must not get a ground-level target before its
+        # takeoff command (a position target would take over the climb).
+        generation = self._hold(None if self.flavour.takeoff_by_command else hold_here)
         self._jobs.put(lambda: self._engage(generation, here_ned, end_ned, duration_s))
 
     def _engage(self, generation: int, here_ned: Vector3, end_ned: Vector3, duration_s: float) -> None:

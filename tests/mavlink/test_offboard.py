@@ -116,3 +116,20 @@ def test_velocity_setpoints_are_tracked_with_lag_not_teleported(start_emulator, 
     link.send_position((start[0] + 0.5, late[1], 1.0), yaw_deg=90.0)
     assert wait_until(lambda: abs(vehicle.true_position_enu[0] - (start[0] + 0.5)) < 0.05, 5.0)
     assert wait_until(lambda: abs(vehicle.true_yaw_enu - 1.5708) < 0.05, 5.0)
+
+
+def test_ardupilot_flavour_takes_off_by_command_in_guided(start_emulator, open_link, mocap_feed, wait_until):
+    emulator = start_emulator(1, flavour="ardupilot")
+    link = open_link(emulator, flavour="ardupilot")
+    vehicle = emulator.vehicles[0]
+    assert link.telemetry().flight_mode == "STABILIZE"
+    mocap_feed([(link, vehicle)])
+    assert wait_until(lambda: vehicle.counters.poses_fused > 3, 3.0)
+    link.takeoff(1.0, 1.0)
+    assert wait_until(lambda: vehicle.true_position_enu[2] > 0.9, 8.0), link.last_error
+    assert link.telemetry().flight_mode == "GUIDED" and vehicle.mode == "GUIDED"
+    link.send_velocity((0.5, 0.0, 0.0))
+    time.sleep(1.0)
+    assert vehicle.true_velocity_enu[0] == pytest.approx(0.5, abs=0.1)
+    link.land(2.0)
+    assert wait_until(lambda: not vehicle.armed, 6.0)
