@@ -58,8 +58,7 @@ class GPTeam:
     def consensus(self, weights: np.ndarray, rounds: int = 1) -> None:
         """`rounds` rounds of state_i <- sum_j W_ij state_j with W (..., N, N) (see graph.py)."""
         weights = np.asarray(weights, dtype=np.float64)
-        expected = self.batch_shape + (self.n_agents, self.n_agents)
-        if weights.shape[-2:] != expected[-2:]:
+        if weights.shape[-2:] != (self.n_agents, self.n_agents):
             raise ValueError(f"consensus weights must have shape (..., {self.n_agents}, {self.n_agents}), got {weights.shape}")
         matrix, vector = self.sums.matrix, self.sums.vector
         for _ in range(rounds):
