@@ -117,6 +117,8 @@ def test_estimates_follow_the_truth_through_the_mocap_chain_and_drift_without_it
     drifted = rig.sample_errors(0.5)
     drift = np.linalg.norm(drifted, axis=1).mean()
     assert drift > max(0.03, 5 * rms_tracked), f"estimates stayed within {drift * 100:.1f} cm of the truth"
+    print(f"estimate - truth: RMS {rms_tracked * 1000:.1f} mm over {len(tracked)} log samples with forwarding, "
+          f"mean {drift * 1000:.0f} mm after 3 s without")
 
     rig.forwarder.config = ForwardingConfig(enabled=True)
     time.sleep(1.5)
