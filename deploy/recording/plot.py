@@ -160,16 +160,39 @@ def _draw_targets(ax: Axes, data: FlightData, until_s: float | None = None) -> N
                label="target")
 
 
+def _event_groups(data: FlightData) -> list[tuple[float, int, str]]:
+    """Events close in time (1% of the flight) share one label: "cf1, cf2, cf3: mission -> landing" rather
+    than three labels printed over each other."""
+    window_s = 0.01 * max(data.duration_s, 1e-3)
+    groups: list[list] = []
+    for t_s, level, text, _ in data.events:
+        if groups and t_s - groups[-1][0] <= window_s:
+            groups[-1][1] = max(groups[-1][1], level)
+            groups[-1][2].append(text)
+        else:
+            groups.append([t_s, level, [text]])
+    return [(t_s, level, _merge_texts(texts)) for t_s, level, texts in groups]
+
+
+def _merge_texts(texts: list[str], limit: int = 60) -> str:
+    subjects, rests = zip(*(text.split(": ", 1) if ": " in text else ("", text) for text in texts))
+    distinct = list(dict.fromkeys(rests))
+    if len(distinct) == 1 and all(subjects):
+        label = f"{', '.join(dict.fromkeys(subjects))}: {distinct[0]}"
+    else:
+        label = "; ".join(dict.fromkeys(texts))
+    return label if len(label) <= limit else label[: limit - 1] + "\u2026"
+
+
 def _mark_events(ax: Axes, data: FlightData, labels: bool) -> None:
-    """A dotted line per event; with `labels`, its text above the axes, slanted so neighbours stay legible."""
-    for t_s, level, text, source in data.events:
-        colour = _EVENT_COLOURS.get(level, "0.5")
-        ax.axvline(t_s, color=colour, lw=0.9, ls=":", zorder=0)
-        if labels:
-            label = text if source in ("", "cfswarm") or source in text else f"{source}: {text}"
-            ax.annotate(label, (t_s, 1.0), xycoords=("data", "axes fraction"), rotation=35, va="bottom",
-                        ha="left", fontsize=7.5, color=colour, xytext=(0, 3), textcoords="offset points",
-                        annotation_clip=False)
+    """A dotted line per event; with `labels`, the text above the axes, slanted so neighbours stay legible."""
+    for t_s, level, _, _ in data.events:
+        ax.axvline(t_s, color=_EVENT_COLOURS.get(level, "0.5"), lw=0.9, ls=":", zorder=0)
+    if labels:
+        for t_s, level, label in _event_groups(data):
+            ax.annotate(label, (t_s, 1.0), xycoords=("data", "axes fraction"), rotation=30, va="bottom",
+                        ha="left", fontsize=7.5, color=_EVENT_COLOURS.get(level, "0.5"), xytext=(0, 3),
+                        textcoords="offset points", annotation_clip=False)
 
 
 def _binned_max(t: np.ndarray, v: np.ndarray, width_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -236,13 +259,20 @@ def plot_fig7_strip(data: FlightData, path: Path, agent: str, snapshots: int = 4
         extent = data.gp_extent
         image = mean_ax.imshow(mean_series.values[index], origin="lower", extent=extent, cmap="viridis",
                                vmin=0.0, vmax=mean_max)
-        mean_ax.set_title(f"{agent} GP mean", fontsize=10)
+        mean_ax.set_title(f"{agent} GP mean (true targets: hollow stars)", fontsize=10)
+        if data.targets.t_s:
+            k = max(0, int(np.searchsorted(data.targets.t_s, t_s, side="right")) - 1)
+            truth = np.asarray(data.targets.values[k])
+            mean_ax.scatter(truth[:, 0], truth[:, 1], marker="*", s=110, facecolors="none", edgecolors="w", lw=0.9)
         fig.colorbar(image, ax=mean_ax, shrink=0.85)
         variance = np.square(std_series.values[int(np.searchsorted(std_series.t_s, t_s))])
         image = var_ax.imshow(variance, origin="lower", extent=extent, cmap="viridis", vmin=0.0, vmax=variance_max)
         var_ax.set_title(f"{agent} GP variance", fontsize=10)
         fig.colorbar(image, ax=var_ax, shrink=0.85)
         for ax in (mean_ax, var_ax):
+            ax.set_xlim(top.get_xlim())  # the three columns at one scale, so positions line up across them
+            ax.set_ylim(top.get_ylim())
+            ax.set_aspect("equal")
             for x, y, r in data.obstacles:
                 ax.add_patch(Circle((x, y), r, fill=False, ec="w", lw=0.8, alpha=0.7))
             ax.scatter(*_positions_at(data, agent, np.array([t_s]))[0, :2], marker="D", s=30, color="w", ec="k")
@@ -269,7 +299,7 @@ def assigned_target_distances(data: FlightData) -> tuple[np.ndarray, dict[str, n
 
 
 def plot_distance_to_target(data: FlightData, path: Path) -> Path:
-    fig = Figure(figsize=(10, 4.2), layout="constrained")
+    fig = Figure(figsize=(10, 5.2), layout="constrained")
     ax = fig.add_subplot()
     times, distances = assigned_target_distances(data)
     colours = _agent_colours(data.agents)
@@ -285,7 +315,7 @@ def plot_distance_to_target(data: FlightData, path: Path) -> Path:
     ax.set_xlim(0, max(data.duration_s, 1e-3))
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title("Distance to the assigned target (Hungarian assignment, recomputed over time)")
+    fig.suptitle("Distance to the assigned target (Hungarian assignment, recomputed over time)")
     fig.savefig(path, dpi=120)
     return path
 
@@ -311,7 +341,7 @@ def plot_health(data: FlightData, path: Path) -> Path:
         ax.grid(alpha=0.3)
         _mark_events(ax, data, labels=ax is axes[0])
     if axes[0].get_legend_handles_labels()[0]:
-        axes[0].legend(loc="lower left", fontsize=8, ncol=max(1, len(data.agents) // 4))
+        axes[0].legend(loc="best", fontsize=8, ncol=max(1, len(data.agents) // 4))
     axes[-1].set_xlabel("time since log start (s)")
     axes[-1].set_xlim(0, max(data.duration_s, 1e-3))
     fig.suptitle("Vehicle health")
