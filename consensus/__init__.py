@@ -46,6 +46,8 @@ Public API (arrays may carry any leading batch dims "..."; N agents, E basis fun
             exclusion=0.3) -> (count, 2); matched_distances(a (P, 2), b (Q, 2)) -> (min(P, Q),)
   exact:    ExactGP(kernel, noise_var, points (n, 2), y (n,)).predict(points) -> mean, std
   sensor:   VirtualSensor(field, agent_ids, noise_std=0.1, seed=0).measure(positions (..., N, 2)) -> (..., N)
+  Fig. 2:   sensor_array.run_sensor_array(SensorArrayConfig()) -> SensorArrayResult;
+            plotting.plot_sensor_array(result, path) (matplotlib: import cfswarm.consensus.plotting yourself)
 """
 
 from .basis import KLBasis, SEKernel, kl_basis

@@ -60,10 +60,14 @@ class GPTeam:
         weights = np.asarray(weights, dtype=np.float64)
         if weights.shape[-2:] != (self.n_agents, self.n_agents):
             raise ValueError(f"consensus weights must have shape (..., {self.n_agents}, {self.n_agents}), got {weights.shape}")
-        matrix, vector = self.sums.matrix, self.sums.vector
-        for _ in range(rounds):
-            matrix, vector = mix(weights, matrix, vector)
-        self.sums.matrix, self.sums.vector = matrix, vector
+        if rounds < 0:
+            raise ValueError(f"consensus rounds must be >= 0, got {rounds}")
+        if rounds == 0:
+            return
+        # r rounds over one graph are one round with W^r (still symmetric doubly stochastic): an N x N
+        # power instead of r passes over the (..., N, E, E) states
+        combined = weights if rounds == 1 else np.linalg.matrix_power(weights, rounds)
+        self.sums.matrix, self.sums.vector = mix(combined, self.sums.matrix, self.sums.vector)
 
     # -- membership --------------------------------------------------------------------------
     def reset(self, envs: np.ndarray | None = None) -> None:

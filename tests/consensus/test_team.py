@@ -149,6 +149,19 @@ def test_late_joiner_and_drop_out(rng, reference_gp):
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(std))
 
 
+def test_several_rounds_equal_repeated_single_rounds(rng):
+    positions = rng.uniform(-1, 1, (2, 7, 2))
+    weights = consensus_weights(comm_graph(positions, d_comm=0.9))
+    once, repeated = GPTeam(7, (2,)), GPTeam(7, (2,))
+    for team in (once, repeated):
+        team.fuse(positions, np.full((2, 7), 0.4))
+    once.consensus(weights, rounds=6)
+    for _ in range(6):
+        repeated.consensus(weights)
+    np.testing.assert_allclose(once.sums.matrix, repeated.sums.matrix, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(once.sums.vector, repeated.sums.vector, rtol=1e-12, atol=1e-14)
+
+
 def test_non_finite_readings_are_not_fused(rng):
     team = GPTeam(3)
     positions = np.array([[0.0, 0.0], [np.nan, 0.1], [0.3, 0.3]])
