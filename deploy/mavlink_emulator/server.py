@@ -24,11 +24,11 @@ from cfswarm.deploy.mavlink_emulator.faults import FaultConfig, FaultyLink
 from cfswarm.deploy.mavlink_emulator.protocol import ArduCopterAutopilot, AutopilotParams, Px4Autopilot
 from cfswarm.deploy.mavlink_emulator.vehicle import Airframe, AirframeParams
 from cfswarm.deploy.radio import frames
+from cfswarm.deploy.radio.mavlink_link import advance_signing_clock, enable_signing, signing_clock_now
 from cfswarm.mocap.frame import BodyPose
 
 log = logging.getLogger(__name__)
 
-_SIGNING_EPOCH_S = 1420070400
 _MAX_DATAGRAM = 65535
 
 
@@ -52,10 +52,6 @@ class _Outbox:
         self._vehicle.queue_outbound(bytes(packet))
 
 
-def _reject_unsigned(mav, message_id: int) -> bool:
-    return False
-
-
 class EmulatedVehicle:
     """One vehicle: its socket, MAVLink codec (with signing), link faults, autopilot and airframe."""
 
@@ -72,11 +68,7 @@ class EmulatedVehicle:
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError(f"vehicle {system_id}: a signing key must be 32 bytes")
-            signing = self.codec.signing
-            signing.secret_key = bytes(signing_key)
-            signing.sign_outgoing = True
-            signing.allow_unsigned_callback = _reject_unsigned
-            signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+            enable_signing(self.codec, signing_key, signing_clock_now())
         self.autopilot = AUTOPILOTS[flavour](system_id, airframe, params, self.codec.send)
         self.gcs_address: tuple[str, int] | None = None
         self._now = time.monotonic()
@@ -182,6 +174,8 @@ class EmulatedVehicle:
 
     def tick(self, now: float, dt: float) -> None:
         self._now = now
+        if self.signed:
+            advance_signing_clock(self.codec)
         self.autopilot.tick(now, dt)
 
 

@@ -78,8 +78,48 @@ _UNKNOWN_COVARIANCE = [math.nan] + [0.0] * 20
 _SIGNING_EPOCH_S = 1420070400
 
 
-def _signing_clock_now() -> int:
+def signing_clock_now() -> int:
     return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+
+
+def _reject_unsigned(mav, message_id: int) -> bool:
+    """pymavlink's allow-unsigned hook: accept nothing (its calls give us the unsigned count)."""
+    return False
+
+
+def enable_signing(mav, secret: bytes, initial_timestamp: int, link_id: int = 0) -> None:
+    """Sign everything `mav` (a pymavlink MAVLink codec) sends and accept only well-signed packets.
+
+    Also mends a pymavlink 2.4.50 flaw: check_signature() records a packet's timestamp for replay
+    protection *before* it checks the signature, so one forged packet with a far-future timestamp
+    would lock the genuine peer out for good. The MAVLink C library records it only after a match.
+    """
+    signing = mav.signing
+    signing.secret_key = bytes(secret)
+    signing.sign_outgoing = True
+    signing.allow_unsigned_callback = _reject_unsigned
+    signing.link_id = link_id
+    signing.timestamp = initial_timestamp
+    check = mav.check_signature
+
+    def check_then_record(msgbuf, src_system, src_component):
+        stream = (msgbuf[-13], src_system, src_component)  # (link id, system, component), as pymavlink keys it
+        previous = signing.stream_timestamps.get(stream)
+        if check(msgbuf, src_system, src_component):
+            return True
+        if previous is None:
+            signing.stream_timestamps.pop(stream, None)
+        else:
+            signing.stream_timestamps[stream] = previous
+        return False
+
+    mav.check_signature = check_then_record
+
+
+def advance_signing_clock(mav) -> None:
+    """pymavlink only adds 1 per packet sent; keep the timestamp near real time (monotonic still), so a
+    rebooted peer, which accepts a new stream at most 60 s behind its clock, still accepts ours."""
+    mav.signing.timestamp = max(mav.signing.timestamp, signing_clock_now())
 
 
 # ----------------------------------------------------------------------------------------- keys
@@ -350,9 +390,8 @@ class MavlinkLink:
                             "use e.g. udpout:127.0.0.1:14540, udpin:127.0.0.1:14550 or /dev/ttyUSB0,baud=921600") from None
         _bind_loopback_if_local(conn)
         if self._key is not None:
-            initial = max(_signing_clock_now(), self._signing_high_water + 1)
-            conn.setup_signing(self._key.secret, sign_outgoing=True, allow_unsigned_callback=_reject_unsigned,
-                               initial_timestamp=initial, link_id=self._signing_link_id)
+            initial = max(signing_clock_now(), self._signing_high_water + 1)
+            enable_signing(conn.mav, self._key.secret, initial, self._signing_link_id)
         self._conn = conn
         self._stop_event.clear()
         self._threads = [
@@ -756,6 +795,9 @@ class MavlinkLink:
             try:
                 if alive and now >= next_beat:
                     next_beat = now + 1.0
+                    if self._key is not None:
+                        with self._send_lock:
+                            advance_signing_clock(self._conn.mav)
                     self._send("heartbeat_send", mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                mavlink.MAV_STATE_ACTIVE)
                     stamp = time.monotonic_ns()
@@ -779,11 +821,6 @@ class MavlinkLink:
             if job is None or self._stop_event.is_set():
                 return
             job()
-
-
-def _reject_unsigned(mav, message_id: int) -> bool:
-    """pymavlink's allow-unsigned hook: accept nothing (its calls give us the unsigned count)."""
-    return False
 
 
 def _bind_loopback_if_local(conn) -> None:

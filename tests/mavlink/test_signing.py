@@ -154,3 +154,33 @@ def test_key_file_errors_name_the_file_and_line(tmp_path):
     assert load_signing_keys(two) == [SigningKey(KEY_A), SigningKey(KEY_B)]
     with pytest.raises(ValueError, match="exactly one"):
         load_signing_key(two)
+
+
+def test_forged_future_timestamp_does_not_lock_out_the_genuine_peer(start_emulator, open_link, wait_until):
+    # pymavlink records a timestamp before checking the signature; enable_signing() undoes that.
+    from pymavlink.dialects.v20 import common as dialect
+
+    from cfswarm.deploy.radio.mavlink_link import signing_clock_now
+
+    emulator = start_emulator(1, signing_keys=[KEY_A])
+    link = open_link(emulator, signing_key=KEY_A, link_timeout_s=1.0)
+    vehicle_port = emulator.vehicles[0].port
+    link_address = link._conn.port.getsockname()
+
+    def forged(system, component):
+        mav = dialect.MAVLink(None, system, component)
+        mav.signing.secret_key, mav.signing.sign_outgoing = KEY_B, True
+        mav.signing.timestamp = signing_clock_now() + 10 ** 9  # about three hours ahead
+        return mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)
+
+    import socket as socket_module
+    with socket_module.socket(socket_module.AF_INET, socket_module.SOCK_DGRAM) as attacker:
+        attacker.bind(("127.0.0.1", 0))
+        attacker.sendto(forged(255, 190), ("127.0.0.1", vehicle_port))  # as if from our ground station
+        attacker.sendto(forged(1, 1), link_address)  # as if from the vehicle
+    assert wait_until(lambda: emulator.vehicles[0].signing_counts().bad_signature >= 1, 1.0)
+    assert wait_until(lambda: link.stats().bad_signature_rejected >= 1, 1.0)
+    assert link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_HEARTBEAT)) \
+        == mavlink.MAV_RESULT_ACCEPTED
+    time.sleep(1.2)
+    assert link.telemetry().connected  # the vehicle's genuine packets are still accepted
