@@ -136,8 +136,8 @@ class VirtualCrazyflie:
 
     @property
     def true_quaternion(self) -> tuple[float, float, float, float]:
-        roll, pitch = self.physics.roll_pitch_rad()
-        q = euler_to_quaternion(roll[self.index], pitch[self.index], math.radians(self.physics.yaw_deg[self.index]))
+        p, i = self.physics, self.index
+        q = euler_to_quaternion(p.roll_rad[i], p.pitch_rad[i], math.radians(p.yaw_deg[i]))
         return tuple(float(v) for v in q)
 
     @property
@@ -154,7 +154,7 @@ class VirtualCrazyflie:
 
     @property
     def battery_voltage(self) -> float:
-        return float(self.physics.battery_voltage()[self.index])
+        return float(self.physics.voltage[self.index])
 
     # values the log TOC reads -----------------------------------------------------------------
     @property
@@ -175,8 +175,8 @@ class VirtualCrazyflie:
 
     @property
     def est_attitude_deg(self) -> tuple[float, float, float]:
-        roll, pitch = self.physics.roll_pitch_rad()
-        return math.degrees(roll[self.index]), math.degrees(pitch[self.index]), self.est_yaw_deg
+        p, i = self.physics, self.index
+        return math.degrees(p.roll_rad[i]), math.degrees(p.pitch_rad[i]), self.est_yaw_deg
 
     @property
     def est_quaternion(self) -> tuple[float, float, float, float]:

@@ -94,8 +94,8 @@ class LogSession:
                 block.next_due = math.inf
                 continue
             block.next_due += block.period_s
-            if block.next_due <= now:  # fell behind (e.g. the loop stalled): skip, never burst
-                block.next_due = now + block.period_s
+            if block.next_due <= now:  # fell behind (the loop stalled): skip missed periods, never burst
+                block.next_due += math.ceil((now - block.next_due) / block.period_s + 1e-9) * block.period_s
         return packets
 
     def _data_packet(self, block: LogBlock, uptime_ms: int) -> Packet:

@@ -91,25 +91,30 @@ class SwarmPhysics:
         self.extra_sag_v = np.zeros(count)
         self.current_a = np.full(count, battery.idle_current_a)
         self.targets = ControlTargets(count)
+        self._zeros = np.zeros(count)
+        self._tan_max_tilt = float(np.tan(limits.max_tilt_rad))
+        self.set_rate(1.0 / 250.0)
+        self._update_attitude()
+        self._update_battery()
 
-    # derived quantities ---------------------------------------------------------------------
-    def roll_pitch_rad(self) -> tuple[np.ndarray, np.ndarray]:
+    # derived quantities, refreshed by every step -------------------------------------------
+    def _update_attitude(self) -> None:
         """Body roll and pitch (right-handed, ZYX) implied by the thrust vector's direction."""
         yaw = np.radians(self.yaw_deg)
         cos_y, sin_y = np.cos(yaw), np.sin(yaw)
         fx, fy, fz = self.thrust[:, 0], self.thrust[:, 1], np.maximum(self.thrust[:, 2], 1e-9)
         forward = cos_y * fx + sin_y * fy
-        left = -sin_y * fx + cos_y * fy
-        return np.arctan2(-left, fz), np.arctan2(forward, fz)
+        left = cos_y * fy - sin_y * fx
+        self.roll_rad = np.arctan2(-left, fz)
+        self.pitch_rad = np.arctan2(forward, fz)
 
     def quaternions(self) -> np.ndarray:
         """(x, y, z, w) of every vehicle."""
-        roll, pitch = self.roll_pitch_rad()
-        return euler_to_quaternion(roll, pitch, np.radians(self.yaw_deg))
+        return euler_to_quaternion(self.roll_rad, self.pitch_rad, np.radians(self.yaw_deg))
 
-    def battery_voltage(self) -> np.ndarray:
+    def _update_battery(self) -> None:
         ocv = np.interp(self.state_of_charge, self.battery.soc_points, self.battery.ocv_points)
-        return ocv - self.current_a * self.battery.internal_ohm - self.extra_sag_v
+        self.voltage = ocv - self.current_a * self.battery.internal_ohm - self.extra_sag_v
 
     # the step ------------------------------------------------------------------------------
     def step(self, est_position: np.ndarray, est_velocity: np.ndarray, est_yaw_deg: np.ndarray, dt: float) -> None:
@@ -117,69 +122,77 @@ class SwarmPhysics:
         mass_g = lim.mass_kg * GRAVITY
 
         # Cascaded position -> velocity -> acceleration loop on the estimate.
-        position_error = tg.position_mask * (tg.position - est_position)
-        velocity_cmd = tg.velocity + lim.position_gain * position_error
-        horizontal = np.linalg.norm(velocity_cmd[:, :2], axis=1, keepdims=True)
-        velocity_cmd[:, :2] *= np.minimum(1.0, lim.max_velocity_mps / np.maximum(horizontal, 1e-9))
+        velocity_cmd = tg.velocity + lim.position_gain * tg.position_mask * (tg.position - est_position)
+        horizontal = np.hypot(velocity_cmd[:, 0], velocity_cmd[:, 1])
+        velocity_cmd[:, :2] *= np.minimum(1.0, lim.max_velocity_mps / np.maximum(horizontal, 1e-9))[:, None]
         np.clip(velocity_cmd[:, 2], -lim.max_vertical_velocity_mps, lim.max_vertical_velocity_mps,
                 out=velocity_cmd[:, 2])
-        acc_cmd = lim.velocity_gain * (velocity_cmd - est_velocity) + tg.acceleration
+        demand = lim.mass_kg * (lim.velocity_gain * (velocity_cmd - est_velocity) + tg.acceleration)
+        demand[:, 2] += mass_g
 
-        # Attitude modes: horizontal acceleration straight from roll/pitch, rotated by the true yaw.
-        yaw = np.radians(self.yaw_deg)
-        cos_y, sin_y = np.cos(yaw), np.sin(yaw)
-        forward = GRAVITY * np.tan(tg.tilt_rad[:, 1])
-        left = -GRAVITY * np.tan(tg.tilt_rad[:, 0])
-        acc_cmd[:, 0] = np.where(tg.tilt_mode, cos_y * forward - sin_y * left, acc_cmd[:, 0])
-        acc_cmd[:, 1] = np.where(tg.tilt_mode, sin_y * forward + cos_y * left, acc_cmd[:, 1])
-
-        demand = lim.mass_kg * (acc_cmd + np.array([0.0, 0.0, GRAVITY]))
-        demand[:, 2] = np.maximum(demand[:, 2], 0.0)
-        raw = tg.thrust_fraction * lim.max_thrust_n
-        tilt_cos = np.cos(np.minimum(np.hypot(tg.tilt_rad[:, 0], tg.tilt_rad[:, 1]), lim.max_tilt_rad))
-        demand[:, 2] = np.where(tg.thrust_mode, raw * tilt_cos, demand[:, 2])
+        if tg.tilt_mode.any():
+            # Attitude modes: horizontal acceleration straight from roll/pitch, rotated by the true yaw.
+            yaw = np.radians(self.yaw_deg)
+            cos_y, sin_y = np.cos(yaw), np.sin(yaw)
+            forward = mass_g * np.tan(tg.tilt_rad[:, 1])
+            left = -mass_g * np.tan(tg.tilt_rad[:, 0])
+            demand[:, 0] = np.where(tg.tilt_mode, cos_y * forward - sin_y * left, demand[:, 0])
+            demand[:, 1] = np.where(tg.tilt_mode, sin_y * forward + cos_y * left, demand[:, 1])
+        np.maximum(demand[:, 2], 0.0, out=demand[:, 2])
+        if tg.thrust_mode.any():
+            tilt_cos = np.cos(np.minimum(np.hypot(tg.tilt_rad[:, 0], tg.tilt_rad[:, 1]), lim.max_tilt_rad))
+            raw = tg.thrust_fraction * lim.max_thrust_n * tilt_cos
+            demand[:, 2] = np.where(tg.thrust_mode, raw, demand[:, 2])
         # The controller cannot tilt further than its limit nor push harder than the motors.
-        horizontal = np.linalg.norm(demand[:, :2], axis=1)
-        allowed = demand[:, 2] * np.tan(lim.max_tilt_rad)
-        demand[:, :2] *= np.minimum(1.0, allowed / np.maximum(horizontal, 1e-12))[:, None]
-        norm = np.linalg.norm(demand, axis=1)
-        demand *= np.minimum(1.0, lim.max_thrust_n / np.maximum(norm, 1e-12))[:, None]
+        horizontal = np.hypot(demand[:, 0], demand[:, 1])
+        demand[:, :2] *= np.minimum(1.0, demand[:, 2] * self._tan_max_tilt / np.maximum(horizontal, 1e-12))[:, None]
+        norm = np.sqrt(np.einsum("ij,ij->i", demand, demand))
         running = tg.motors_on & ~self.motor_failed
-        demand[~running] = 0.0
-
-        self.thrust += (demand - self.thrust) * (1.0 - np.exp(-dt / lim.attitude_lag_s))
+        demand *= (np.minimum(1.0, lim.max_thrust_n / np.maximum(norm, 1e-12)) * running)[:, None]
+        self.thrust += (demand - self.thrust) * self._attitude_blend
 
         # Yaw: absolute targets through a P loop on the estimated yaw, rates as given.
         yaw_err = (tg.yaw_deg - est_yaw_deg + 180.0) % 360.0 - 180.0
         rate_cmd = np.where(tg.yaw_absolute, lim.yaw_gain * yaw_err, tg.yaw_rate_dps)
         rate_cmd = np.clip(rate_cmd, -lim.max_yaw_rate_dps, lim.max_yaw_rate_dps) * running
-        self.yaw_rate_dps += (rate_cmd - self.yaw_rate_dps) * (1.0 - np.exp(-dt / lim.yaw_lag_s))
+        self.yaw_rate_dps += (rate_cmd - self.yaw_rate_dps) * self._yaw_blend
 
         # Dynamics.
         velocity_before = self.velocity.copy()
-        acc = self.thrust / lim.mass_kg - lim.drag_n_per_mps / lim.mass_kg * self.velocity
+        acc = self.thrust * (1.0 / lim.mass_kg) - self.velocity * (lim.drag_n_per_mps / lim.mass_kg)
         acc[:, 2] -= GRAVITY
         self.velocity += acc * dt
         self.position += self.velocity * dt
 
         # Ground contact: touching down stops the vehicle; a fast one tumbles.
         below = self.position[:, 2] <= self.ground_z
-        self.impact_speed = np.where(below & (self.velocity[:, 2] < 0), -self.velocity[:, 2], 0.0)
-        self.position[below, 2] = self.ground_z[below]
-        resting = below & (self.thrust[:, 2] <= mass_g)
-        self.velocity[below, 2] = np.maximum(self.velocity[below, 2], 0.0)
-        self.velocity[resting] = 0.0
+        if below.any():
+            self.impact_speed = np.where(below & (self.velocity[:, 2] < 0), -self.velocity[:, 2], 0.0)
+            self.position[below, 2] = self.ground_z[below]
+            self.velocity[below, 2] = np.maximum(self.velocity[below, 2], 0.0)
+            resting = below & (self.thrust[:, 2] <= mass_g)
+            self.velocity[resting] = 0.0
+            self.yaw_rate_dps[resting & ~running] = 0.0
+        else:
+            self.impact_speed = self._zeros
+            resting = below
         self.on_ground = resting
-        self.yaw_rate_dps[resting & ~running] = 0.0
         self.yaw_deg = (self.yaw_deg + self.yaw_rate_dps * dt + 180.0) % 360.0 - 180.0
         # What the accelerometer feels, the ground's push included.
-        self.acceleration = (self.velocity - velocity_before) / dt
+        self.acceleration = (self.velocity - velocity_before) * (1.0 / dt)
 
         # Battery: current grows with thrust (power ~ thrust^1.5), the charge runs down.
         bat = self.battery
-        load = np.linalg.norm(self.thrust, axis=1) / mass_g
+        load = np.sqrt(np.einsum("ij,ij->i", self.thrust, self.thrust)) / mass_g
         self.current_a = bat.idle_current_a + bat.hover_current_a * load ** 1.5
         self.state_of_charge = np.maximum(self.state_of_charge - self.current_a * dt / (bat.capacity_ah * 3600), 0.0)
+        self._update_attitude()
+        self._update_battery()
+
+    def set_rate(self, dt: float) -> None:
+        """Precompute the per-step blend factors of the first-order lags for a fixed step."""
+        self._attitude_blend = 1.0 - np.exp(-dt / self.limits.attitude_lag_s)
+        self._yaw_blend = 1.0 - np.exp(-dt / self.limits.yaw_lag_s)
 
 
 def euler_to_quaternion(roll, pitch, yaw) -> np.ndarray:

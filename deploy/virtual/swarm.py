@@ -71,6 +71,7 @@ class VirtualSwarm:
         self._require_arming = require_arming
         self._protocol_version = protocol_version
         self.physics = SwarmPhysics(np.array(positions, dtype=float))
+        self.physics.set_rate(self._dt)
         self.estimator = SwarmEstimator(count, np.random.default_rng(seed))
         self.crazyflies: list[VirtualCrazyflie] = []
         self.physics_overruns = 0  # turns on which physics fell behind and skipped ahead

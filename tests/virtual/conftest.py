@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import socket
 import struct
+import threading
 import time
 
 import cflib.crtp
@@ -106,3 +107,36 @@ def connected(uri: str, cache_dir) -> SyncCrazyflie:
         yield scf
     finally:
         scf.close_link()
+
+
+class MocapFeed:
+    """Streams the virtual Crazyflie's true pose back to it as extpose through cflib, like a mocap."""
+
+    def __init__(self, scf: SyncCrazyflie, vcf, rate_hz: float = 100.0):
+        self._scf, self._vcf, self._period = scf, vcf, 1.0 / rate_hz
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._scf.cf.extpos.send_extpose(*self._vcf.true_position, *self._vcf.true_quaternion)
+            self._stop.wait(self._period)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+
+@pytest.fixture
+def mocap():
+    """mocap(scf, vcf) -> a running MocapFeed, stopped after the test."""
+    feeds = []
+
+    def start(scf, vcf, rate_hz: float = 100.0) -> MocapFeed:
+        feeds.append(MocapFeed(scf, vcf, rate_hz))
+        return feeds[-1]
+
+    yield start
+    for feed in feeds:
+        feed.stop()
