@@ -66,15 +66,15 @@ def run_sensor_array(config: SensorArrayConfig = SensorArrayConfig()) -> SensorA
     count = len(positions)
     corner = int(np.argmin(positions.sum(axis=-1)))
     field_ = SignalField(np.array(config.targets))
-    measured = VirtualSensor(field_, range(count), config.noise_std, config.seed).measure(positions)
+    readings = VirtualSensor(field_, range(count), config.noise_std, config.seed).measure(positions)
     gp_config = GPConfig(noise_var=config.noise_std**2)
 
     central = GPNode(0, [0], config=gp_config)  # every measurement at one node: the centralised E-dim GP
-    central.fuse(positions, measured)
+    central.fuse(positions, readings)
     central_mean, central_std = central.maps(grid)
 
     team = GPTeam(count, config=gp_config)
-    team.fuse(positions, measured)
+    team.fuse(positions, readings)
     adjacency = comm_graph(positions, config.d_comm)
     weights = consensus_weights(adjacency, config.weight_rule)
     # RMS differences of mean maps over the grid, from the coefficients: |Phi_G d|^2 / G = d^T Q d
