@@ -8,6 +8,7 @@ within about a second.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import signal
 import threading
@@ -174,10 +175,12 @@ def run_loop(station: Station, links, mocap, view=None, signals: OperatorSignals
 
 
 def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None, *, config_text: str | None = None,
-        show_view: bool = True, check_only: bool = False, on_tick=None, policy=None) -> FlightSummary:
+        show_view: bool = True, check_only: bool = False, on_tick=None, policy=None,
+        record: bool = True) -> FlightSummary:
     """Connect, preflight and (unless check_only) fly the mission; the flight log goes to `log_path`.
 
     `policy` (a Policy, with the ObservationSpec it reads) replaces the configured one: a test's policy.
+    `record` False flies without a log (only the loop benchmark does, to measure what recording costs).
     """
     from cfswarm.deploy.recording.recorder import Recorder, RunInfo
     from cfswarm.deploy.station.flight_log import StationRecorder
@@ -192,18 +195,22 @@ def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None
     summary = FlightSummary(None, report)
     if check_only or not report.passed:
         return summary
-    log_path = log_path or default_log_path(cfg)
-    run = RunInfo(config=config_to_dict(cfg), seeds=seeds.as_dict(), mode=mode,
-                  config_text=config_text)
     started = time.monotonic()
-    with Recorder(log_path, run) as recorder:
-        station = Station(cfg, policy, seeds, spec, links, StationRecorder(recorder, cfg))
+    with contextlib.ExitStack() as stack:
+        station_recorder = None
+        if record:
+            log_path = log_path or default_log_path(cfg)
+            run = RunInfo(config=config_to_dict(cfg), seeds=seeds.as_dict(), mode=mode, config_text=config_text)
+            recorder = stack.enter_context(Recorder(log_path, run))
+            station_recorder = StationRecorder(recorder, cfg)
+        station = Station(cfg, policy, seeds, spec, links, station_recorder)
         with OperatorSignals() as signals, StatusView(cfg, enabled=show_view) as view:
             summary.ticks = run_loop(station, links, mocap, view, signals, on_tick)
         summary.policy_steps = station.state.next_step
         summary.final_modes = {name: mode.value for name, mode in zip(station.names, station.modes)}
         summary.events = view.events
-    summary.recorder_stats = recorder.stats()
-    summary.log_path = log_path
+    if record:
+        summary.recorder_stats = recorder.stats()
+        summary.log_path = log_path
     summary.duration_s = time.monotonic() - started
     return summary

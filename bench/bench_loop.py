@@ -1,0 +1,107 @@
+"""The ground-station loop through the real stack: latency and replay speed.
+
+For N virtual Crazyflies (real cflib over udp://, NatNet emulator read by the real libmotioncapture
+client), one short mission is flown with the recorder off and one with it on, and for every streaming
+tick of the mission the latency is taken from the mocap frame's receipt (stamped in the mocap worker
+when libmotioncapture returned it) to the moment the tick's last setpoint datagram was handed to its
+link (the tick's streaming stage returned). Ticks with a policy step are reported apart as well, since
+they carry the sensor, GP, policy and command stages.
+
+Replay speed: the recorded 3-agent flight is replayed with --verify's comparisons, log seconds per wall
+second (reading the log included, start-up excluded).
+
+Figures are from a shared 2-core machine: noisy; compare the on/off ratios rather than absolute values.
+Usage: python bench/bench_loop.py [--agents 3 10 30] [--mission-s 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cfswarm.deploy.config import VehicleConfig, default_dry_run_config_path, load_config
+from cfswarm.deploy.radio.factory import VehicleSwarm
+from cfswarm.deploy.station.replay import replay
+from cfswarm.deploy.station.runner import fly, mocap_source
+from cfswarm.deploy.station.streaming import SetpointKind
+from cfswarm.deploy.station.virtual_lab import VirtualLab
+
+
+def swarm_config(agents: int, mission_s: float):
+    """The dry-run mission with `agents` vehicles, on a workspace large enough to place them."""
+    cfg = load_config(default_dry_run_config_path())
+    half = max(cfg.workspace.half_size_m, 0.6 * np.sqrt(agents))
+    vehicles = tuple(VehicleConfig(f"cf{i + 1}", f"udp://127.0.0.1:{19850 + i}", f"cf{i + 1}") for i in range(agents))
+    scale = half / cfg.workspace.half_size_m
+    mission = dataclasses.replace(
+        cfg.mission, duration_s=mission_s, takeoff_duration_s=1.0, land_duration_s=1.0,
+        targets=tuple(dataclasses.replace(t, position_m=tuple(scale * v for v in t.position_m)) for t in cfg.mission.targets),
+        obstacles=tuple(dataclasses.replace(o, position_m=tuple(scale * v for v in o.position_m))
+                        for o in cfg.mission.obstacles))
+    safety = dataclasses.replace(cfg.safety, geofence_min_m=(-half - 0.3, -half - 0.3, 0.0),
+                                 geofence_max_m=(half + 0.3, half + 0.3, 1.8))
+    workspace = dataclasses.replace(cfg.workspace, half_size_m=half)
+    return dataclasses.replace(cfg, vehicles=vehicles, mission=mission, safety=safety, workspace=workspace)
+
+
+def fly_once(cfg, record: bool, log_path: Path | None, toc_cache: Path) -> dict:
+    stream_ms, step_ms = [], []
+
+    def measure(output) -> None:
+        # Called right after the tick's streaming stage; only ticks that consumed a frame have a receipt time.
+        done_ns = time.monotonic_ns()
+        if output.tracks and any(s.kind is SetpointKind.VELOCITY for s in output.setpoints):
+            latency = (done_ns - output.t_ns) / 1e6
+            (step_ms if output.policy_step is not None else stream_ms).append(latency)
+
+    with VirtualLab(cfg) as lab:
+        source = mocap_source(lab.cfg)
+        try:
+            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
+                summary = fly(lab.cfg, swarm, source, "bench", log_path, show_view=False, on_tick=measure,
+                              record=record)
+        finally:
+            source.close()
+    if not summary.preflight.passed:
+        raise RuntimeError(f"preflight failed: {summary.preflight.failures()}")
+    everything = stream_ms + step_ms
+    return {"p50": np.percentile(everything, 50), "p99": np.percentile(everything, 99),
+            "step_p50": np.percentile(step_ms, 50), "step_p99": np.percentile(step_ms, 99),
+            "ticks": len(everything), "dropped": 0 if summary.recorder_stats is None else summary.recorder_stats.dropped}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, nargs="+", default=[3, 10, 30])
+    parser.add_argument("--mission-s", type=float, default=4.0)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        toc_cache = folder / "toc"
+        print("loop latency, mocap frame receipt -> last setpoint handed to its link, streaming ticks of the "
+              "mission (ms)")
+        print(f"{'agents':>6} {'recorder':>8} {'p50':>7} {'p99':>7} {'step p50':>9} {'step p99':>9} {'ticks':>6}")
+        logs = {}
+        for agents in args.agents:
+            cfg = swarm_config(agents, args.mission_s)
+            results = {}
+            for record in (False, True):
+                logs[agents] = folder / f"loop_{agents}.mcap"
+                r = results[record] = fly_once(cfg, record, logs[agents] if record else None, toc_cache)
+                print(f"{agents:>6} {'on' if record else 'off':>8} {r['p50']:7.2f} {r['p99']:7.2f} "
+                      f"{r['step_p50']:9.2f} {r['step_p99']:9.2f} {r['ticks']:>6}"
+                      + (f"  ({r['dropped']} messages dropped)" if record and r["dropped"] else ""))
+            print(f"{agents:>6} {'on/off':>8} {results[True]['p50'] / results[False]['p50']:7.2f} "
+                  f"{results[True]['p99'] / results[False]['p99']:7.2f}  (goal < 1.1)")
+        report = replay(logs[min(args.agents)])
+        print(f"replay of the {min(args.agents)}-agent flight: {report.log_span_s:.1f} s of log in {report.wall_s:.2f} s "
+              f"= {report.speed:.1f}x real time (goal >= 20x), bit-identical: {report.identical}")
+
+
+if __name__ == "__main__":
+    main()
