@@ -10,6 +10,11 @@ STAMP := $(VENV)/.installed
 
 .PHONY: dry-run test bench venv clean
 
+# The GP's matrices are small (40x40): a multithreaded BLAS only adds contention (measured up to 5x
+# slower under pytest -n 2), and torch is told its own thread count.
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
+
 venv: $(STAMP)
 
 $(STAMP): pyproject.toml setup.py constraints-cpu.txt
