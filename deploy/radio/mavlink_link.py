@@ -29,6 +29,7 @@ repr, a log line or an error message.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -362,7 +363,8 @@ class MavlinkLink:
         self._state = _VehicleState()
         self._held: HeldSetpoint | None = None
         self._held_since: float | None = None  # when the current unbroken setpoint stream began
-        self._generation = 0  # bumped by every new command; a stale job stops at its next step
+        self._target_generation = 0  # bumped by every new setpoint
+        self._sequence = 0  # bumped by every flight phase; a superseded one stops at its next step
         self._latched = False
         self._keep_alive_t: float | None = None
         self._next_pose_due = 0.0
@@ -430,7 +432,7 @@ class MavlinkLink:
         with self._state_lock:
             others = sorted(self._state.other_systems)
         if others:
-            return f"{where}: heard system ids {others} but not {self.target_system}; fix system_id in the configuration"
+            return f"{where}: heard system ids {others} but not {self.target_system}; fix mavlink_system_id in the configuration"
         if stats.malformed:
             return f"{where}: {stats.malformed} garbled packets and no heartbeat in {timeout_s:.1f} s; check baud rate and wiring"
         return (f"{where}: no heartbeat within {timeout_s:.1f} s; check the URL, that the vehicle is powered and "
@@ -514,7 +516,7 @@ class MavlinkLink:
                       what=f"enter {self.flavour.external_control_mode}")
 
     def _hold(self, held: HeldSetpoint | None) -> int:
-        """Replace the streamed setpoint; returns the new command generation."""
+        """Replace the streamed setpoint; returns its generation (bumped by every replacement)."""
         now = time.monotonic()
         with self._state_lock:
             if held is not None and self._held is None:
@@ -522,21 +524,28 @@ class MavlinkLink:
             if held is None:
                 self._held_since = None
             self._held = held
-            self._generation += 1
-            return self._generation
+            self._target_generation += 1
+            return self._target_generation
 
     def _hold_if_current(self, generation: int, held: HeldSetpoint | None) -> bool:
+        """Replace the streamed setpoint unless the caller sent a newer one since `generation`."""
         with self._state_lock:
-            if self._generation != generation:
+            if self._target_generation != generation:
                 return False
             self._held = held
             if held is None:
                 self._held_since = None
             return True
 
-    def _current(self, generation: int) -> bool:
+    def _begin_sequence(self) -> int:
+        """A new flight phase (takeoff, land, stop, emergency stop): an older one stops at its next step."""
         with self._state_lock:
-            return self._generation == generation and not self._stop_event.is_set()
+            self._sequence += 1
+            return self._sequence
+
+    def _current(self, sequence: int) -> bool:
+        with self._state_lock:
+            return self._sequence == sequence and not self._stop_event.is_set()
 
     def _send_target(self, target: PositionTarget) -> None:
         with self._state_lock:
@@ -593,8 +602,10 @@ class MavlinkLink:
     def takeoff(self, height_m: float, duration_s: float) -> None:
         """Climb to height_m (lab z) above the current spot over duration_s; returns at once.
 
-        The acknowledged steps (mode, arm) run in the link's command worker; a refusal is logged and
-        kept in `last_error`, and the vehicle then stays on the ground.
+        The acknowledged steps (mode, arm) run in the link's command worker, so the climb starts
+        about offboard_warmup_s later than on a Crazyflie; wait for telemetry to show the height.
+        A setpoint sent meanwhile replaces the climb target but does not cancel the arming; land,
+        stop and emergency_stop do. A refusal is logged and kept in `last_error`.
         """
         if self._latched:
             raise LinkError(f"vehicle {self.name}: emergency-stopped; close and reconnect before taking off again")
@@ -606,59 +617,57 @@ class MavlinkLink:
             raise LinkError(f"vehicle {self.name}: no LOCAL_POSITION_NED yet, so no takeoff; is the mocap pose "
                             "reaching its estimator?")
         end_ned = (here_ned[0], here_ned[1], -abs(height_m))
-        hold_here = HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, here_ned))
-        in_control = bool(armed) and mode == self.flavour.external_control_mode
-        if in_control and not self.flavour.takeoff_by_command:
-            self._hold(HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, end_ned), here_ned,
-                                    time.monotonic(), duration_s))
+        climb = HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, end_ned), here_ned, 0.0, duration_s)
+        sequence = self._begin_sequence()
+        if armed and mode == self.flavour.external_control_mode and not self.flavour.takeoff_by_command:
+            self._hold(dataclasses.replace(climb, t_start=time.monotonic()))
             return
         # PX4 needs the stream before OFFBOARD; ArduCopter must not get a ground-level target before its
         # takeoff command (a position target would take over the climb).
+        hold_here = HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, here_ned))
         generation = self._hold(None if self.flavour.takeoff_by_command else hold_here)
-        self._jobs.put(lambda: self._engage(generation, here_ned, end_ned, duration_s))
+        self._jobs.put(lambda: self._engage(sequence, generation, climb))
 
-    def _engage(self, generation: int, here_ned: Vector3, end_ned: Vector3, duration_s: float) -> None:
+    def _engage(self, sequence: int, generation: int, climb: HeldSetpoint) -> None:
         try:
             if not self.flavour.takeoff_by_command:
                 # PX4 denies OFFBOARD until the setpoint stream has run for about a second.
-                while self._current(generation):
+                while self._current(sequence):
                     with self._state_lock:
                         streamed = 0.0 if self._held_since is None else time.monotonic() - self._held_since
                     if streamed >= self._warmup_s:
                         break
                     time.sleep(0.02)
-            if not self._current(generation):
+            if not self._current(sequence):
                 return
             self.set_external_control_mode()
-            if not self._current(generation):
+            if not self._current(sequence):
                 return
             self.arm()
             if self.flavour.takeoff_by_command:
-                self._require(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, -end_ned[2],
-                              what="take off")
-                ramp = HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, end_ned))
+                self._require(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
+                              -climb.target.position[2], what="take off")
+                self._hold_if_current(generation, HeldSetpoint(climb.target))
             else:
-                ramp = HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, end_ned), here_ned,
-                                    time.monotonic(), duration_s)
-            self._hold_if_current(generation, ramp)
+                self._hold_if_current(generation, dataclasses.replace(climb, t_start=time.monotonic()))
         except LinkError as exc:
-            self._fail(generation, str(exc))
-
-    def _fail(self, generation: int, message: str) -> None:
-        self.last_error = message
-        log.warning("%s", message)
-        self._hold_if_current(generation, None)
+            self.last_error = str(exc)
+            log.warning("%s", exc)
+            self._hold_if_current(generation, None)
 
     def land(self, duration_s: float) -> None:
         """MAV_CMD_NAV_LAND at the current spot (the autopilot's own descent speed); returns at once."""
         with self._state_lock:
             here = self._state.position_ned
         hold = None if here is None else HeldSetpoint(PositionTarget(POSITION_ONLY_MASK, here))
+        sequence = self._begin_sequence()
         # Keep streaming a hold until the autopilot has taken over, so OFFBOARD is never lost mid-air.
         generation = self._hold(hold)
-        self._jobs.put(lambda: self._land(generation))
+        self._jobs.put(lambda: self._land(sequence, generation))
 
-    def _land(self, generation: int) -> None:
+    def _land(self, sequence: int, generation: int) -> None:
+        if not self._current(sequence):
+            return
         try:
             self._require(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan, what="land")
             self._hold_if_current(generation, None)
@@ -668,11 +677,12 @@ class MavlinkLink:
 
     def stop(self) -> None:
         """Controlled stop: stop streaming and disarm (refused by the autopilot while airborne)."""
-        generation = self._hold(None)
-        self._jobs.put(lambda: self._disarm_job(generation))
+        sequence = self._begin_sequence()
+        self._hold(None)
+        self._jobs.put(lambda: self._disarm_job(sequence))
 
-    def _disarm_job(self, generation: int) -> None:
-        if not self._current(generation):
+    def _disarm_job(self, sequence: int) -> None:
+        if not self._current(sequence):
             return
         try:
             self.disarm()
@@ -683,10 +693,15 @@ class MavlinkLink:
     def emergency_stop(self) -> None:
         """Force-disarm now (motors off even in flight; the vehicle falls) and latch this link."""
         self._latched = True
+        self._begin_sequence()
         self._hold(None)
         for attempt in range(3):  # UDP may lose one; no time to wait for an ACK
-            self._send_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, float(FORCE_DISARM_MAGIC),
-                               confirmation=attempt)
+            try:
+                self._send_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, float(FORCE_DISARM_MAGIC),
+                                   confirmation=attempt)
+            except (LinkError, OSError) as exc:  # best effort: a swarm-wide stop must reach the others
+                log.error("vehicle %s: emergency stop not sent: %s", self.name, exc)
+                return
 
     def keep_alive(self) -> None:
         """Feed the dead-man: from the first call on, silence follows a missed keep_alive_timeout_s."""
@@ -789,6 +804,7 @@ class MavlinkLink:
 
     def _stream_loop(self) -> None:
         next_beat = 0.0
+        failing = False
         while not self._stop_event.is_set():
             now = time.monotonic()
             alive = self._keep_alive_t is None or now - self._keep_alive_t < self._keep_alive_timeout_s
@@ -810,8 +826,11 @@ class MavlinkLink:
                         self._held_since = None if held is None else now  # PX4 will see a fresh stream
                 if alive and held is not None:
                     self._send_target(held.at(now))
+                failing = False
             except (OSError, LinkError) as exc:
-                log.warning("vehicle %s: MAVLink send failed: %s", self.name, exc)
+                if not failing:  # once per run of failures, not 20 times a second
+                    log.warning("vehicle %s: MAVLink send failed: %s", self.name, exc)
+                failing = True
             self._stop_event.wait(self._setpoint_period)
 
     def _job_loop(self) -> None:

@@ -133,3 +133,19 @@ def test_ardupilot_flavour_takes_off_by_command_in_guided(start_emulator, open_l
     assert vehicle.true_velocity_enu[0] == pytest.approx(0.5, abs=0.1)
     link.land(2.0)
     assert wait_until(lambda: not vehicle.armed, 6.0)
+
+
+def test_a_setpoint_during_takeoff_replaces_the_climb_but_not_the_arming(start_emulator, open_link, mocap_feed,
+                                                                         wait_until):
+    emulator = start_emulator(1)
+    link = open_link(emulator)
+    vehicle = emulator.vehicles[0]
+    mocap_feed([(link, vehicle)])
+    assert wait_until(lambda: link.telemetry().position is not None and vehicle.counters.poses_fused > 3, 3.0)
+    link.takeoff(2.0, 1.0)
+    link.send_velocity((0.0, 0.0, 0.4))  # the policy starts early: climb by velocity instead
+    assert wait_until(lambda: vehicle.armed and vehicle.mode == "OFFBOARD", 5.0), link.last_error
+    time.sleep(1.5)
+    assert vehicle.true_velocity_enu[2] == pytest.approx(0.4, abs=0.1)  # following the velocity, not the ramp
+    link.land(1.0)  # a new phase does cancel
+    assert wait_until(lambda: vehicle.mode == "LAND", 2.0)
