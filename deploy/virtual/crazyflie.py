@@ -98,6 +98,7 @@ class VirtualCrazyflie:
         self.supervisor = Supervisor(auto_arm=not require_arming)
         self.sessions: dict[tuple[str, int], Session] = {}
         self._warned: set[str] = set()
+        self._port_handlers = self._port_table()
         self._boot(self._clock())
         self.set_faults(self._faults)
 
@@ -318,52 +319,57 @@ class VirtualCrazyflie:
 
     def _handle(self, pk: Packet, session: Session, now: float) -> bool | None:
         """Dispatch by port; returns False for a channel this firmware does not serve."""
-        port, ch, payload = pk.port, pk.channel, pk.payload
-        reply = None
-        if port == Port.LINK:
-            reply = link.handle(ch, payload)
-        elif not payload:
-            self._bad("garbled", f"empty payload on port {port} channel {ch}")
+        handler = self._port_handlers.get(pk.port)
+        if handler is None:
+            self._bad("unknown_port", f"port {pk.port} channel {pk.channel}")
             return None
-        elif port == Port.PLATFORM:
-            if ch == platform.VERSION_CHANNEL:
-                reply = platform.version_reply(payload, self.protocol_version)
-            elif ch == platform.COMMAND_CHANNEL:
-                reply = self._platform_command(payload, now)
-            elif ch == platform.APP_CHANNEL:
-                reply = payload  # no app runs on the virtual firmware; echo like the app-channel example
-        elif port == Port.LOG:
-            if ch == LOG_TOC:
-                reply = self.log_service.toc_request(payload)
-            elif ch == LOG_CONTROL:
-                reply = session.log.control(payload, now)
-            else:
-                return False
-        elif port == Port.PARAM:
-            reply = self.param_service.handle(pk)
-        elif port == Port.MEM:
-            reply = self.memory.handle(ch, payload)
-        elif port == Port.COMMANDER:
-            self._legacy_setpoint(payload, now)
-        elif port == Port.GENERIC_SETPOINT:
-            self._generic_setpoint(ch, payload, now)
-        elif port == Port.HIGH_LEVEL:
-            reply = self._high_level(payload, now)
-        elif port == Port.LOCALIZATION:
-            self._localization(ch, payload, now)
-        elif port == Port.SUPERVISOR:
-            reply = self.supervisor.handle(ch, payload, now, self.high_level.active,
-                                           self.high_level.trajectory_finished)
-            if ch == 1 and payload[0] == 3:
-                self.commander.disable()
-        elif port == Port.CONSOLE:
+        if not pk.payload and pk.port != Port.LINK:
+            self._bad("garbled", f"empty payload on port {pk.port} channel {pk.channel}")
             return None
-        else:
-            self._bad("unknown_port", f"port {port} channel {ch}")
-            return None
+        reply = handler(pk.channel, pk.payload, session, now)
+        if reply is False:
+            return False
         if reply is not None:
-            self._send(Packet(port, ch, reply), session.address)
+            self._send(Packet(pk.port, pk.channel, reply), session.address)
         return None
+
+    def _port_table(self) -> dict:
+        """Port -> handler(channel, payload, session, now) -> reply payload, None, or False (no such channel)."""
+        return {
+            Port.LINK: lambda ch, payload, session, now: link.handle(ch, payload),
+            Port.PLATFORM: self._on_platform,
+            Port.LOG: self._on_log,
+            Port.PARAM: lambda ch, payload, session, now: self.param_service.handle(Packet(Port.PARAM, ch, payload)),
+            Port.MEM: lambda ch, payload, session, now: self.memory.handle(ch, payload),
+            Port.COMMANDER: lambda ch, payload, session, now: self._legacy_setpoint(payload, now),
+            Port.GENERIC_SETPOINT: lambda ch, payload, session, now: self._generic_setpoint(ch, payload, now),
+            Port.HIGH_LEVEL: lambda ch, payload, session, now: self._high_level(payload, now),
+            Port.LOCALIZATION: lambda ch, payload, session, now: self._localization(ch, payload, now),
+            Port.SUPERVISOR: self._on_supervisor,
+            Port.CONSOLE: lambda ch, payload, session, now: None,  # console is downlink only
+        }
+
+    def _on_platform(self, ch: int, payload: bytes, session: Session, now: float) -> bytes | None | bool:
+        if ch == platform.VERSION_CHANNEL:
+            return platform.version_reply(payload, self.protocol_version)
+        if ch == platform.COMMAND_CHANNEL:
+            return self._platform_command(payload, now)
+        if ch == platform.APP_CHANNEL:
+            return payload  # no app runs on the virtual firmware; echo like the app-channel example
+        return False
+
+    def _on_log(self, ch: int, payload: bytes, session: Session, now: float) -> bytes | None | bool:
+        if ch == LOG_TOC:
+            return self.log_service.toc_request(payload)
+        if ch == LOG_CONTROL:
+            return session.log.control(payload, now)
+        return False
+
+    def _on_supervisor(self, ch: int, payload: bytes, session: Session, now: float) -> bytes | None:
+        reply = self.supervisor.handle(ch, payload, now, self.high_level.active, self.high_level.trajectory_finished)
+        if self.supervisor.locked:
+            self.commander.disable()
+        return reply
 
     def _platform_command(self, payload: bytes, now: float) -> bytes | None:
         """Legacy p13/c0 (protocol < 12 arming and recovery), continuous wave, user notification."""

@@ -41,6 +41,13 @@ class RawLink:
         assert source == self.address, "replies must come from the address the client sent to"
         return data[0] >> 4, data[0] & 3, data[1:]
 
+    def drain(self, quiet_s: float = 0.3) -> int:
+        """Discard whatever arrives until the link is quiet for quiet_s; returns how many."""
+        count = 0
+        while self.receive(quiet_s) is not None:
+            count += 1
+        return count
+
     def request(self, port: int, channel: int, payload: bytes, timeout: float = 1.0) -> bytes | None:
         """Send and wait for the next reply on the same port/channel, skipping others (log data, ...)."""
         self.send(port, channel, payload)
