@@ -193,7 +193,7 @@ class LibMotionCaptureSource:
         self.state = state
         self._since_ns = time.monotonic_ns()
 
-    def _restart_later(self, kind: EventKind, message: str) -> None:
+    def _restart(self, kind: EventKind, message: str) -> None:
         """Back off before retrying a mocap that did not answer; respawn at once a client that broke."""
         self._kill()
         self._failure = message
@@ -264,7 +264,7 @@ class LibMotionCaptureSource:
                 self._enter(ClientState.STREAMING)
                 self._event(EventKind.CONNECTED, f"connected to {self.config.address}")
             elif message[0] == "failed":
-                self._restart_later(EventKind.CONNECT_FAILED,
+                self._restart(EventKind.CONNECT_FAILED,
                                     f"libmotioncapture could not open {self.config.address}: {message[1]}")
 
     def _lost_worker(self) -> None:
@@ -273,14 +273,14 @@ class LibMotionCaptureSource:
             self._process.join(timeout=1)
             code = self._process.exitcode
         how = f"signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
-        self._restart_later(EventKind.CLIENT_DIED,
+        self._restart(EventKind.CLIENT_DIED,
                             f"the {self.config.type} client process ended ({how}), e.g. on a garbled datagram")
 
     def _on_frame(self, t_ns: int, frame_number: int, reported: list) -> None:
         bodies = {name: BodyPose(position, quaternion, True) for name, position, quaternion in reported}
         if "" in bodies:
             # libmotioncapture learns names only at connect; '' means it never got or lost the model.
-            self._restart_later(EventKind.NAMES_LOST, f"{self.config.address} reported a body without a name "
+            self._restart(EventKind.NAMES_LOST, f"{self.config.address} reported a body without a name "
                                 f"(the client has no model definition for it)")
             return
         absent = self._configured - bodies.keys()
@@ -314,7 +314,7 @@ class LibMotionCaptureSource:
     def _watch(self) -> None:
         now = time.monotonic_ns()
         if self.state is ClientState.CONNECTING and now - self._since_ns > self.config.connect_timeout_s * 1e9:
-            self._restart_later(EventKind.CONNECT_TIMEOUT,
+            self._restart(EventKind.CONNECT_TIMEOUT,
                                 f"could not connect to {self.config.address} within {self.config.connect_timeout_s:g} s"
                                 f"; is the mocap running and streaming to this host on that port?")
         elif self.state is ClientState.WAITING_TO_RECONNECT and now - self._since_ns > self.config.reconnect_after_s * 1e9:
