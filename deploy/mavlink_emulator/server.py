@@ -205,7 +205,7 @@ class MavlinkEmulator:
         truth_board=None,
         body_names: Sequence[str] | None = None,
         *,
-        initial_positions: Sequence[tuple[float, float, float]] | None = None,
+        start_positions: Sequence[tuple[float, float, float]] | None = None,
         faults: FaultConfig | Sequence[FaultConfig] | None = None,
         autopilot_params: AutopilotParams = AutopilotParams(),
         airframe_params: AirframeParams = AirframeParams(),
@@ -228,10 +228,10 @@ class MavlinkEmulator:
         self.host = host
         self._keys = self._per_vehicle(signing_keys, "signing_keys", (bytes, bytearray))
         self._faults = self._per_vehicle(faults, "faults", FaultConfig) if faults is not None else [FaultConfig()] * count
-        self._positions = list(initial_positions) if initial_positions is not None else \
+        self._positions = list(start_positions) if start_positions is not None else \
             [(float(i), 0.0, 0.0) for i in range(count)]
         if len(self._positions) != count:
-            raise ValueError(f"initial_positions has {len(self._positions)} entries for {count} vehicles")
+            raise ValueError(f"start_positions has {len(self._positions)} entries for {count} vehicles")
         self.truth_board = truth_board
         self.body_names = list(body_names) if body_names is not None else [f"mav{i + 1}" for i in range(count)]
         if len(self.body_names) != count:

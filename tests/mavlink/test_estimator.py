@@ -74,7 +74,7 @@ def test_truth_board_gets_true_enu_poses(start_emulator, open_link, wait_until):
     board = TruthBoard.create(["cf1", "hexa1", "hexa2"])
     try:
         emulator = start_emulator(2, truth_board=board, body_names=["hexa1", "hexa2"],
-                                  initial_positions=[(1.0, 2.0, 0.0), (-1.0, 0.5, 0.0)])
+                                  start_positions=[(1.0, 2.0, 0.0), (-1.0, 0.5, 0.0)])
         poses = board.read()
         assert poses["hexa1"].position == (1.0, 2.0, 0.0) and poses["hexa2"].position == (-1.0, 0.5, 0.0)
         assert poses["cf1"].position == (0.0, 0.0, 0.0)  # another simulator's body is left alone
