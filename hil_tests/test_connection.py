@@ -110,3 +110,22 @@ def test_parameter_errors_name_the_parameter(rig, swarm_factory):
         link.set_param("no_such.param", 1)
     with pytest.raises(LinkError, match="read-only"):
         link.set_param("cpu.flash", 1)
+
+
+@pytest.mark.parametrize("uri, says", [
+    ("udp://127.0.0.1", "udp://<IPv4 address>:<port>"),
+    ("udp://localhost:19850", "udp://<IPv4 address>:<port>"),
+    ("foo://bar", "no driver"),
+])
+def test_malformed_uri_is_refused_with_the_expected_form(uri, says, tmp_path):
+    with pytest.raises(LinkError, match="cf5") as error:
+        CflibLink("cf5", uri, CflibLinkConfig(toc_cache_dir=tmp_path)).connect(1.0)
+    assert says in str(error.value)
+
+
+def test_missing_crazyradio_names_the_fix(tmp_path):
+    link = CflibLink("cf6", "radio://0/80/2M/E7E7E7E7E6", CflibLinkConfig(toc_cache_dir=tmp_path))
+    with pytest.raises(LinkError, match="cf6") as error:
+        link.connect(2.0)
+    # Without a dongle cflib fails at once; with one plugged in, nobody answers at that address.
+    assert "Plug in a Crazyradio" in str(error.value) or "switched on" in str(error.value)

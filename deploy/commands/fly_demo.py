@@ -11,7 +11,8 @@ HELP = ("bring up virtual Crazyflies on loopback and fly them through cflib: tak
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, default=3, help="number of virtual Crazyflies (default 3)")
-    parser.add_argument("--base-port", type=int, default=19850, help="UDP port of the first one (default 19850)")
+    parser.add_argument("--base-port", type=int, default=19850,
+                        help="UDP port of the first one (default 19850; 0: free ports chosen by the OS)")
     parser.add_argument("--height", type=float, default=0.5, help="flight height above the start, m (default 0.5)")
     parser.add_argument("--side", type=float, default=0.5, help="side of the square, m (default 0.5)")
     parser.add_argument("--toc-cache", default=None,
@@ -29,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
                     toc_cache_dir=args.toc_cache)
     try:
         report = run_demo(plan)
-    except (LinkError, RuntimeError) as error:
+    except (LinkError, RuntimeError, OSError) as error:  # OSError: a virtual Crazyflie's port is taken
         print(f"fly-demo failed: {error}")
         return 1
     print_report(report)

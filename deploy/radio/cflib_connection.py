@@ -9,6 +9,10 @@ cflib waiting for ever, so the stage reached is what tells the cases apart.
 from __future__ import annotations
 
 import enum
+import ipaddress
+from urllib.parse import urlparse
+
+from cfswarm.deploy.radio.base import LinkError
 
 
 class Stage(enum.IntEnum):
@@ -23,6 +27,21 @@ class Stage(enum.IntEnum):
 
 def is_udp(uri: str) -> bool:
     return uri.startswith("udp://")
+
+
+def check_uri(name: str, uri: str) -> None:
+    """Refuses a udp:// URI that cflib's driver would fail on obscurely (it needs an IPv4 host and a port)."""
+    if not is_udp(uri):
+        return  # radio://, usb://, ...: cflib's own parsers name their errors well enough
+    parsed = urlparse(uri)
+    try:
+        ipaddress.IPv4Address(parsed.hostname or "")
+        port = parsed.port
+    except ValueError:
+        port = None
+    if port is None or not 0 < port < 65536:
+        raise LinkError(f"{name}: {uri!r} is not a usable UDP URI; write udp://<IPv4 address>:<port>, "
+                        f"e.g. udp://127.0.0.1:19850 (cflib's UDP driver is IPv4 only).")
 
 
 def explain_failure(uri: str, message: str) -> str:

@@ -25,7 +25,7 @@ from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.param import PersistentParamState
 
 from cfswarm.deploy.radio.base import LinkError, Quaternion, Telemetry, Vector3
-from cfswarm.deploy.radio.cflib_connection import Stage, explain_failure, explain_timeout
+from cfswarm.deploy.radio.cflib_connection import Stage, check_uri, explain_failure, explain_timeout
 from cfswarm.deploy.radio.cflib_estimator import ConvergenceCriterion, VarianceWatch
 from cfswarm.deploy.radio.cflib_logging import LogStream, SampleCallback
 from cfswarm.deploy.radio.cflib_pending import Pending, wait_all
@@ -59,6 +59,7 @@ class CflibLink:
     """One Crazyflie through cflib. Sends are fire-and-forget; methods that wait say so and take a timeout."""
 
     def __init__(self, name: str, uri: str, config: CflibLinkConfig | None = None):
+        check_uri(name, uri)
         _init_cflib_drivers()
         self.name = name
         self.uri = uri
