@@ -84,18 +84,20 @@ class MocapConfig:
         return f"{self.type} at {self.host}" + (f":{port}" if port else "")
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(parent_pid: int) -> None:
     """Ask Linux to kill this worker when its parent dies: it may be stuck in C++ with no way out."""
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
     except OSError:
         pass
+    if os.getppid() != parent_pid:  # the parent died before the request was made
+        os._exit(0)
 
 
-def _client_main(kind: str, client_config: dict[str, str], conn: Connection) -> None:
+def _client_main(kind: str, client_config: dict[str, str], conn: Connection, parent_pid: int) -> None:
     """The worker process: connect, then forward every frame with its receipt time."""
-    _die_with_parent()
+    _die_with_parent(parent_pid)
     # A garbled count in a datagram sends the C++ parser allocating without bound; fail fast instead.
     resource.setrlimit(resource.RLIMIT_AS, (CLIENT_MEMORY_LIMIT_BYTES, CLIENT_MEMORY_LIMIT_BYTES))
     # libmotioncapture writes progress to the C++ stdout; keep it off the parent's stdout.
@@ -174,7 +176,7 @@ class LibMotionCaptureSource:
         context = mp.get_context("spawn")
         parent_end, child_end = context.Pipe(duplex=False)
         self._process = context.Process(target=_client_main, daemon=True, name=f"mocap-{self.config.type}",
-                                        args=(self.config.type, self.config.client_config(), child_end))
+                                        args=(self.config.type, self.config.client_config(), child_end, os.getpid()))
         self._process.start()
         child_end.close()
         self._conn = parent_end

@@ -120,3 +120,44 @@ def test_garbled_datagrams_neither_crash_nor_hang_anything(truth, true_poses, st
         assert tracks[name].tracked
         assert max(abs(a - b) for a, b in zip(tracks[name].position, pose.position)) < 1e-6
     assert emulator.alive
+
+
+ORPHAN_SCRIPT = """
+import sys, time
+from cfswarm.mocap.libmotioncapture_source import LibMotionCaptureSource, MocapConfig
+if __name__ == "__main__":
+    source = LibMotionCaptureSource(MocapConfig("optitrack", "127.0.0.1", {"port_command": sys.argv[1]},
+                                                connect_timeout_s=600))
+    source.start()
+    print(source._process.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def _has_socket(pid: int) -> bool:
+    fds = f"/proc/{pid}/fd"
+    return any(os.readlink(os.path.join(fds, fd)).startswith("socket:") for fd in os.listdir(fds))
+
+
+def test_a_client_stuck_in_connect_dies_with_its_parent(tmp_path):
+    import subprocess
+    import sys
+
+    script = tmp_path / "orphan.py"
+    script.write_text(ORPHAN_SCRIPT)
+    parent = subprocess.Popen([sys.executable, str(script), str(free_udp_port())], stdout=subprocess.PIPE, text=True)
+    try:
+        worker_pid = int(parent.stdout.readline())
+        deadline = time.monotonic() + 10
+        while not _has_socket(worker_pid):  # its pipe to us is a pipe: a socket means connect() has begun
+            assert time.monotonic() < deadline, "the worker never began to connect"
+            time.sleep(0.05)
+        time.sleep(0.2)  # now blocked in connect(), holding its GIL
+    finally:
+        parent.kill()
+        parent.wait(10)
+    deadline = time.monotonic() + 5
+    while os.path.exists(f"/proc/{worker_pid}") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    status = open(f"/proc/{worker_pid}/stat").read().split()[2] if os.path.exists(f"/proc/{worker_pid}") else "gone"
+    assert status in ("gone", "Z"), f"worker {worker_pid} outlived its parent (state {status})"
