@@ -168,7 +168,10 @@ class NatNetEmulator:
                 if reader is self.command_socket:
                     self._serve_command()
                 else:
-                    self._obey(self.control.recv())
+                    try:
+                        self._obey(self.control.recv())
+                    except EOFError:  # whoever started us is gone: stop serving
+                        self.running = False
             now = time.monotonic()
             if now >= next_frame:
                 self._sample(now)
