@@ -6,7 +6,9 @@ import time
 
 import pytest
 
+from cfswarm.deploy.radio.base import LinkError
 from cfswarm.deploy.radio.cflib_link import CflibLink
+from cfswarm.deploy.radio.cflib_streamer import PeriodicSender, PeriodicTask
 
 PERSISTENT = "ring.effect"
 
@@ -79,3 +81,22 @@ def test_persistent_parameter_survives_a_reboot(rig, swarm_factory, link_config)
     finally:
         if link.is_open:
             link.set_param(PERSISTENT, int(default))
+
+
+
+def test_estimator_reset_times_out_naming_the_mocap_without_poses_and_converges_with_them(rig, swarm_factory):
+    rig.require_virtual("withholds the external positions, which the lab's positioning system always sends")
+    swarm = swarm_factory(rig, feed_poses=False)
+    link, vehicle = swarm[0], rig.truth(0)
+    with pytest.raises(LinkError) as error:
+        swarm.reset_estimators(timeout_s=2.5)
+    assert "estimator convergence timed out" in str(error.value) and "extpose" in str(error.value)
+    assert link.name in str(error.value)
+
+    feed = PeriodicTask("pose", 0.01, lambda: link.send_pose(vehicle.true_position, vehicle.true_quaternion))
+    with PeriodicSender([feed]):
+        began = time.monotonic()
+        swarm.reset_estimators(timeout_s=10.0)
+        assert time.monotonic() - began < 8.0
+    assert len(link.crazyflie.log.log_blocks) >= 3  # telemetry blocks stay; the variance blocks were deleted
+    assert all(not block.started for block in link.crazyflie.log.log_blocks if block.name == "cfswarm.variance")

@@ -348,15 +348,20 @@ class CflibLink:
         self._high_level().start_trajectory(trajectory_id, time_scale, relative_position=relative)
 
     def stop(self) -> None:
+        """Motors off now: stops the planner and sends the stop setpoint (no latch)."""
         cf = self._cf_connected()
         cf.high_level_commander.stop()
         cf.commander.send_stop_setpoint()
         self._low_level_streaming = True  # the stop setpoint holds CRTP priority until released
 
     def emergency_stop(self) -> None:
+        """Motors off and locked until a reboot (supervisor emergency stop)."""
         self._cf_connected().supervisor.send_emergency_stop()
 
     def keep_alive(self) -> None:
+        """Feeds the emergency-stop watchdog. The first call arms it, and the firmware has no way to disarm
+        it: from then on a gap over 1000 ms stops the motors and locks the Crazyflie until a reboot, which
+        is the point (a dead ground station stops its swarm), also after a normal landing."""
         self._cf_connected().supervisor.send_emergency_stop_watchdog()
 
     def _high_level(self):
