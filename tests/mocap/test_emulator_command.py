@@ -6,7 +6,9 @@ import subprocess
 import sys
 
 from cfswarm.mocap.emulator import free_udp_port
+from cfswarm.mocap.frame import BodyPose
 from cfswarm.mocap.libmotioncapture_source import LibMotionCaptureSource, MocapConfig
+from cfswarm.mocap.truth import TruthBoard
 
 
 def test_command_serves_fixed_bodies_to_the_real_client():
@@ -34,3 +36,32 @@ def test_command_refuses_bad_options_with_the_reason():
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "100 to 360 Hz" in result.stderr
+
+
+def test_command_serves_a_running_swarms_truth_board():
+    board = TruthBoard.create(["cf1", "cf2"])
+    board.write({"cf1": BodyPose((0.25, 0.5, 0.75)), "cf2": BodyPose((1.0, 1.0, 0.0))})
+    command_port, data_port = free_udp_port(), free_udp_port()
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "cfswarm", "mocap-emulator", "--truth-block", board.block_name,
+         "--command-port", str(command_port), "--data-port", str(data_port), "--duration", "20"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert "['cf1', 'cf2']" in emulator.stdout.readline()
+        config = MocapConfig("optitrack", "127.0.0.1", {"port_command": str(command_port)}, ("cf1", "cf2"))
+        with LibMotionCaptureSource(config) as source:
+            source.wait_ready(10)
+            board.write({"cf1": BodyPose((-0.5, 0.5, 1.0))})  # the swarm moves; the emulator follows
+            frames = [source.wait(1.0) for _ in range(20)]
+            assert frames[-1].bodies["cf1"].position == (-0.5, 0.5, 1.0)
+    finally:
+        emulator.terminate()
+        emulator.wait(10)
+        board.close()
+
+
+def test_command_names_a_missing_truth_board():
+    result = subprocess.run([sys.executable, "-m", "cfswarm", "mocap-emulator", "--truth-block", "no_such_board"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert "no truth board 'no_such_board'; is the virtual swarm running?" in result.stderr
