@@ -9,7 +9,7 @@ Figures printed:
 - throughput: ticks/s and messages/s through the Recorder until the file is closed, the multiple of
   real time (log seconds written per wall second) at 100 Hz mocap, and the CPU time (both threads) per
   log second, i.e. the share of one core that recording costs a flight at real time;
-- enqueue: the loop thread's cost of Recorder.write for one tick's records, per tick (mean, p99);
+- enqueue: the loop thread's cost of Recorder.write for one tick's records, per tick (p50, p99);
 - latency: a 100 Hz tick (build the tick's records, then write them when the recorder is on) measured from
   its deadline to its end, p50 and p99, recorder off and on, and the on/off ratio.
 Timings on a shared 2-core machine are noisy: compare the ratios, rerun for the absolute figures.
@@ -20,7 +20,6 @@ Usage: python bench/bench_recorder.py [--agents 3 10 30] [--ticks 1000] [--laten
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -62,15 +61,19 @@ def throughput(agents: int, ticks: int, folder: Path) -> dict:
         "x_real_time": log_s / wall,
         "cpu_share_at_real_time": cpu / log_s,
         "mb_per_log_s": path.stat().st_size / 1e6 / log_s,
-        "enqueue_us_mean": statistics.fmean(enqueue_ns) / 1e3,
+        "enqueue_us_p50": float(np.percentile(enqueue_ns, 50)) / 1e3,
         "enqueue_us_p99": float(np.percentile(enqueue_ns, 99)) / 1e3,
     }
 
 
-def _latency_run(mission: SyntheticMission, seconds: float, recorder: Recorder | None) -> np.ndarray:
+def _latency_run(mission: SyntheticMission, seconds: float, recorder: Recorder | None) -> tuple[np.ndarray, int]:
+    """Ticks at mocap rate like the loop: wake at the deadline, build the tick's records, write them.
+    Returns each tick's time from its deadline to its end (ms) and how many deadlines were missed; after an
+    overrun the next tick waits for the next deadline, as the loop waits for the next mocap frame."""
     flight = SyntheticFlight(mission)
     period = 1.0 / mission.mocap_hz
     latencies = []
+    missed = 0
     deadline = time.monotonic() + period
     for tick in range(int(seconds * mission.mocap_hz)):
         delay = deadline - time.monotonic()
@@ -80,18 +83,23 @@ def _latency_run(mission: SyntheticMission, seconds: float, recorder: Recorder |
         if recorder is not None:
             for topic, t_ns, message in records:
                 recorder.write(topic, t_ns, message)
-        latencies.append(time.monotonic() - deadline)
+        end = time.monotonic()
+        latencies.append(end - deadline)
         deadline += period
-    return np.array(latencies) * 1e3
+        if end > deadline:
+            skipped = int((end - deadline) / period) + 1
+            missed += skipped
+            deadline += skipped * period
+    return np.array(latencies) * 1e3, missed
 
 
 def latency(agents: int, seconds: float, folder: Path) -> dict:
     mission = SyntheticMission(agents=agents, ticks=10_000)
     _latency_run(mission, 0.3, None)  # warm-up: imports, allocator
-    off = _latency_run(mission, seconds, None)
+    off, off_missed = _latency_run(mission, seconds, None)
     with Recorder(folder / f"latency_{agents}.mcap", run_info(mission)) as recorder:
-        on = _latency_run(mission, seconds, recorder)
-    off_again = _latency_run(mission, seconds, None)  # a second baseline shows the noise of the machine
+        on, on_missed = _latency_run(mission, seconds, recorder)
+    off_again, _ = _latency_run(mission, seconds, None)  # a second baseline shows the noise of the machine
     return {
         "agents": agents,
         "off_p50_ms": float(np.percentile(off, 50)), "off_p99_ms": float(np.percentile(off, 99)),
@@ -100,6 +108,7 @@ def latency(agents: int, seconds: float, folder: Path) -> dict:
         "ratio_p50": float(np.percentile(on, 50) / np.percentile(off, 50)),
         "ratio_p99": float(np.percentile(on, 99) / np.percentile(off, 99)),
         "dropped": recorder.stats().dropped,
+        "missed_off": off_missed, "missed_on": on_missed,
     }
 
 
@@ -117,13 +126,14 @@ def main() -> None:
             print(f"  N={r['agents']:>2}: {r['ticks_per_s']:8.0f} ticks/s  {r['msg_per_s']:8.0f} msg/s  "
                   f"{r['x_real_time']:6.1f}x real time at 100 Hz  CPU {100 * r['cpu_share_at_real_time']:.1f}% of a core "
                   f"at real time  {r['mb_per_log_s']:.2f} MB per log second  "
-                  f"enqueue per tick {r['enqueue_us_mean']:.0f} us mean, {r['enqueue_us_p99']:.0f} us p99")
+                  f"enqueue per tick {r['enqueue_us_p50']:.0f} us p50, {r['enqueue_us_p99']:.0f} us p99")
         print("tick latency at 100 Hz, deadline to end of tick (build records [+ write them])")
         for agents in args.agents:
             r = latency(agents, args.latency_s, folder)
             print(f"  N={r['agents']:>2}: off p50 {r['off_p50_ms']:.3f} p99 {r['off_p99_ms']:.3f} ms | "
                   f"on p50 {r['on_p50_ms']:.3f} p99 {r['on_p99_ms']:.3f} ms | second off p99 {r['off2_p99_ms']:.3f} ms"
-                  f" | on/off p50 {r['ratio_p50']:.2f} p99 {r['ratio_p99']:.2f} | dropped {r['dropped']}")
+                  f" | on/off p50 {r['ratio_p50']:.2f} p99 {r['ratio_p99']:.2f} | missed deadlines off {r['missed_off']}"
+                  f" on {r['missed_on']} | dropped {r['dropped']}")
 
 
 if __name__ == "__main__":

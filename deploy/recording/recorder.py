@@ -22,7 +22,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import foxglove
 import numpy as np
@@ -34,6 +34,10 @@ from cfswarm import __version__
 from cfswarm.deploy.recording import topics
 
 log = logging.getLogger(__name__)
+
+# The writer thread hands the GIL back after this much work: while it holds the GIL the loop thread can
+# wait up to the interpreter's switch interval (5 ms) for it; a short sleep releases it at once.
+GIL_SLICE_S = 200e-6
 
 RUN_METADATA = "cfswarm.run"
 CONFIG_METADATA = "cfswarm.config"
@@ -118,6 +122,11 @@ class _Stop:
     """The queue's end marker."""
 
 
+class _Route(NamedTuple):
+    channel: Any  # a foxglove-sdk channel of the recorder's own context
+    expected: type | None  # the Foxglove message class of a typed topic; None for a JSON topic (a dict)
+
+
 class Recorder:
     """Writes one flight to one MCAP file from any thread without blocking it.
 
@@ -134,6 +143,8 @@ class Recorder:
         chunk_size: int = 1 << 20,
         compression: MCAPCompression | None = MCAPCompression.Zstd,
     ) -> None:
+        if queue_size < 1 or flush_interval_s <= 0:
+            raise ValueError(f"queue_size must be >= 1 and flush_interval_s > 0, got {queue_size}, {flush_interval_s}")
         self.path = Path(path)
         if self.path.exists():
             raise FileExistsError(f"{self.path} exists; a flight log is never overwritten: choose another name")
@@ -143,8 +154,11 @@ class Recorder:
         self._context = foxglove.Context()
         # zstd's worker threads would compete with the loop for the ground station's cores.
         options = MCAPWriteOptions(compression=compression, chunk_size=chunk_size, compression_threads=0)
-        self._writer = foxglove.open_mcap(self.path, context=self._context, writer_options=options)
-        self._channels: dict[str, tuple[Any, type | None]] = {}
+        try:
+            self._writer = foxglove.open_mcap(self.path, context=self._context, writer_options=options)
+        except Exception as error:  # foxglove-sdk raises its own error type for an unwritable path
+            raise OSError(f"cannot create the flight log {self.path}: {error}") from error
+        self._routes: dict[str, _Route] = {}
         self._channel_lock = threading.Lock()  # two producers must not open the same topic twice
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._lock = threading.Lock()  # guards the counters shared by producers and the writer thread
@@ -153,20 +167,18 @@ class Recorder:
         self._last_error: str | None = None
         self._closed = False
         self._write_run_info(run)
-        self._events = self._open_channel(topics.EVENTS)[0]
+        self._events = self._open_channel(topics.EVENTS).channel
         self._thread = threading.Thread(target=self._drain, name="cfswarm-recorder", daemon=True)
         self._thread.start()
 
     # -- the loop's side ---------------------------------------------------------------------------------
     def write(self, topic: str, t_ns: int, message: Any) -> bool:
         """Queue one message; False when it was dropped (queue full, recorder closed, bad topic or type)."""
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._open_channel(topic)
-            if channel is None:
-                self._count_error(f"{topic}: not in the topic catalogue (deploy/recording/topics.py)")
-                return False
-        expected = channel[1]
+        route = self._routes.get(topic) or self._open_channel(topic)
+        if route is None:
+            self._count_error(f"{topic}: not in the topic catalogue (deploy/recording/topics.py)")
+            return False
+        expected = route.expected
         fits = isinstance(message, dict) if expected is None else type(message) is expected
         if not fits:
             wanted = "dict" if expected is None else expected.__name__
@@ -177,7 +189,7 @@ class Recorder:
             with self._lock:
                 self._dropped += 1
             return False
-        self._queue.put((channel[0], t_ns, message))
+        self._queue.put((route.channel, t_ns, message))
         if depth >= self._max_depth:
             self._max_depth = depth + 1
         return True
@@ -207,24 +219,24 @@ class Recorder:
         self.close()
 
     # -- internals -----------------------------------------------------------------------------------------
-    def _open_channel(self, topic: str) -> tuple[Any, type | None] | None:
+    def _open_channel(self, topic: str) -> _Route | None:
         with self._channel_lock:
-            if topic not in self._channels:
-                entry = self._new_channel(topic)
-                if entry is None:
+            if topic not in self._routes:
+                route = self._new_route(topic)
+                if route is None:
                     return None
-                self._channels[topic] = entry
-            return self._channels[topic]
+                self._routes[topic] = route
+            return self._routes[topic]
 
-    def _new_channel(self, topic: str) -> tuple[Any, type | None] | None:
+    def _new_route(self, topic: str) -> _Route | None:
         typed = topics.typed_message_type(topic)
         if typed is not None:
             channel_class = getattr(typed_channels, f"{typed.__name__}Channel")
-            return channel_class(topic, context=self._context), typed
+            return _Route(channel_class(topic, context=self._context), typed)
         if topic in topics.JSON_TOPICS:
             spec = topics.JSON_TOPICS[topic]
             schema = Schema(name=spec.schema_name, encoding="jsonschema", data=spec.schema_json())
-            return Channel(topic, message_encoding="json", schema=schema, context=self._context), None
+            return _Route(Channel(topic, message_encoding="json", schema=schema, context=self._context), None)
         return None
 
     def _write_run_info(self, run: RunInfo) -> None:
@@ -239,7 +251,7 @@ class Recorder:
         if run.config_text is not None:
             self._writer.attach(log_time=run.started_wall_ns, create_time=run.started_wall_ns,
                                 name=CONFIG_ATTACHMENT, media_type="application/toml", data=run.config_text.encode())
-        self._open_channel(topics.RUN)[0].log(encode_json(data), log_time=run.started_clock_ns)
+        self._open_channel(topics.RUN).channel.log(encode_json(data), log_time=run.started_clock_ns)
 
     def _count_error(self, reason: str) -> None:
         with self._lock:
@@ -253,10 +265,13 @@ class Recorder:
         next_flush = time.monotonic() + self._flush_interval_s
         last_t_ns = 0
         while True:
+            idle = self._queue.empty()  # get() will block and release the GIL: a new slice starts after it
             try:
                 item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
             except queue.Empty:
                 item = None
+            if idle:
+                slice_start = time.perf_counter()
             if item is _Stop:
                 break
             if item is not None:
@@ -267,9 +282,15 @@ class Recorder:
                         self._written += 1
                 except Exception as error:  # a bad message must not stop the recording of the others
                     self._count_error(f"{channel.topic()}: {error}")
+                if time.perf_counter() - slice_start > GIL_SLICE_S:
+                    time.sleep(0)
+                    slice_start = time.perf_counter()
             if time.monotonic() >= next_flush:
                 self._report_drops(last_t_ns)
-                self._writer.flush()
+                try:
+                    self._writer.flush()
+                except Exception as error:  # a full disk: count it, keep draining (the loop must not notice)
+                    self._count_error(f"flush of {self.path}: {error}")
                 next_flush = time.monotonic() + self._flush_interval_s
         self._report_drops(last_t_ns)
 

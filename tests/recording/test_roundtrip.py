@@ -168,3 +168,11 @@ def test_an_existing_file_is_never_overwritten(flight_log):
     with pytest.raises(FileExistsError, match="never overwritten"):
         Recorder(flight_log, run_info(SyntheticMission()))
     assert flight_log.read_bytes() == before
+
+
+def test_an_unwritable_place_is_a_clear_error(flight_log, tmp_path):
+    with pytest.raises(OSError):
+        Recorder(flight_log / "inside-a-file.mcap", run_info(SyntheticMission()))
+    with pytest.raises(ValueError, match="queue_size"):
+        Recorder(tmp_path / "x.mcap", run_info(SyntheticMission()), queue_size=0)
+    assert not (tmp_path / "x.mcap").exists()
