@@ -104,13 +104,14 @@ def test_estimates_follow_the_truth_through_the_mocap_chain_and_drift_without_it
     for link in rig.links:  # move while measuring: an estimator that only held still would not do
         here = link.telemetry().position
         link.go_to((here[0] + 0.3, here[1] - 0.2, here[2]), 2.0)
+    sent_before = dict(rig.forwarder.stats.sent)
     tracked = rig.sample_errors(3.0)
     rms_tracked = _rms(tracked)
     assert len(tracked) > 3 * 100 * 3.0 * 0.6  # the log blocks come back at about 100 Hz each
     assert rms_tracked < 0.01, f"RMS {rms_tracked * 100:.2f} cm between logged estimates and truth"
     health = rig.tracker.health(time.monotonic_ns())
     assert 70 < health.rate_hz < 120
-    assert all(rig.forwarder.stats.sent[name] > 200 for name in NAMES)
+    assert all(rig.forwarder.stats.sent[name] - sent_before[name] > 200 for name in NAMES)  # 300 frames
 
     rig.forwarder.config = ForwardingConfig(enabled=False)
     time.sleep(3.0)
