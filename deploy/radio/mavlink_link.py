@@ -2,9 +2,10 @@
 
 pymavlink, MAVLink 2 only. Each link owns one pymavlink connection and three threads:
 - a receiver that keeps the latest telemetry and routes COMMAND_ACKs,
-- a streamer that sends the GCS heartbeat and TIMESYNC at 1 Hz and re-sends the held setpoint at
-  `setpoint_rate_hz` (PX4 leaves OFFBOARD when setpoints arrive at less than 2 Hz, so the last command
-  is held and streamed between the mission's policy steps),
+- a streamer that sends the GCS heartbeat and TIMESYNC at 1 Hz and re-sends the held setpoint so that
+  one goes out at least at `setpoint_rate_hz` (PX4 leaves OFFBOARD when setpoints arrive at less than
+  2 Hz, so the last command is held and streamed between the mission's policy steps; a loop that sends
+  faster is not doubled),
 - a command worker that runs the acknowledged sequences (takeoff, land, disarm) with retries, so that
   every VehicleLink call stays non-blocking.
 
@@ -368,6 +369,7 @@ class MavlinkLink:
         self._latched = False
         self._keep_alive_t: float | None = None
         self._next_pose_due = 0.0
+        self._last_target_t = 0.0  # when any setpoint last went out (the loop's or the streamer's)
         self._timesync_sent: dict[int, float] = {}
         self._counts = dict(sent=0, received=0, setpoints=0, poses=0, poses_skipped=0, malformed=0)
         self.last_error: str | None = None
@@ -554,6 +556,7 @@ class MavlinkLink:
                    int(time.monotonic() * 1000) & 0xFFFFFFFF, self.target_system, component,
                    mavlink.MAV_FRAME_LOCAL_NED, target.type_mask, *target.position, *target.velocity,
                    0.0, 0.0, 0.0, target.yaw, target.yaw_rate, count="setpoints")
+        self._last_target_t = time.monotonic()
 
     def send_velocity(self, velocity: Vector3, yaw_rate_deg_s: float = 0.0) -> None:
         """Lab-frame velocity (ENU m/s); sent now and re-sent by the streamer until replaced."""
@@ -824,7 +827,8 @@ class MavlinkLink:
                     held = self._held
                     if not alive:
                         self._held_since = None if held is None else now  # PX4 will see a fresh stream
-                if alive and held is not None:
+                # Fill the gaps only: a loop that already sends often enough is not doubled on the radio.
+                if alive and held is not None and now - self._last_target_t >= 0.9 * self._setpoint_period:
                     self._send_target(held.at(now))
                 failing = False
             except (OSError, LinkError) as exc:
