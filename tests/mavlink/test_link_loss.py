@@ -75,3 +75,25 @@ def test_bad_configuration_is_refused_up_front():
         MavlinkSwarm([MavlinkLink("a", "udpout:127.0.0.1:1", 1), MavlinkLink("a", "udpout:127.0.0.1:2", 2)])
     with pytest.raises(LinkError, match="cannot open MAVLink URL"):
         MavlinkLink("x", "udpout:127.0.0.1", 1).connect(0.1)
+
+
+def test_motor_failure_and_battery_sag(start_emulator, open_link, mocap_feed, wait_until):
+    emulator = start_emulator(1)
+    link = open_link(emulator)
+    vehicle = emulator.vehicles[0]
+    mocap_feed([(link, vehicle)])
+    assert wait_until(lambda: link.telemetry().position is not None and vehicle.counters.poses_fused > 3, 3.0)
+    link.takeoff(1.0, 0.5)
+    assert wait_until(lambda: vehicle.true_position_enu[2] > 0.9, 8.0), link.last_error
+    rested = link.telemetry().battery_v
+    emulator.set_faults(0, FaultConfig(battery_sag_v=1.5))
+    assert wait_until(lambda: link.telemetry().battery_v < rested - 1.0, 3.0)  # sags under load
+    emulator.set_faults(0, FaultConfig(motor_failure=True))
+    assert wait_until(lambda: vehicle.true_position_enu[2] == 0.0, 2.0)  # it falls
+
+
+def test_the_ground_station_socket_stays_on_loopback(start_emulator, open_link):
+    emulator = start_emulator(1)
+    link = open_link(emulator)
+    assert link._conn.port.getsockname()[0] == "127.0.0.1"  # not the 0.0.0.0 a bare sendto would pick
+    assert emulator.vehicles[0].socket.getsockname()[0] == "127.0.0.1"
