@@ -62,18 +62,27 @@ class MocapRig:
         time.sleep(2.5)
 
     def sample_errors(self, duration_s: float) -> np.ndarray:
-        """Logged-back estimate minus true position, per new log sample, over `duration_s`: (samples, 3)."""
+        """Logged-back estimate minus the true position at the instant the log sample arrived, for every
+        new log sample over `duration_s`: (samples, 3). The truth is sampled alongside and interpolated,
+        so that this loop's own polling delay does not count as estimator error."""
         last_t = {link.name: 0 for link in self.links}
-        errors = []
+        history: list[tuple[int, list]] = []
+        pending = []  # (vehicle index, t_ns, logged position)
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
-            for link, vehicle in zip(self.links, self.virtual.crazyflies):
+            history.append((time.monotonic_ns(), [cf.true_position for cf in self.virtual.crazyflies]))
+            for i, link in enumerate(self.links):
                 telemetry = link.telemetry()
                 if telemetry.position is not None and telemetry.t_ns != last_t[link.name]:
                     last_t[link.name] = telemetry.t_ns
-                    errors.append(np.subtract(telemetry.position, vehicle.true_position))
+                    pending.append((i, telemetry.t_ns, telemetry.position))
             time.sleep(0.005)
-        return np.array(errors)
+        times = np.array([t for t, _ in history], dtype=float)
+        truth = np.array([positions for _, positions in history])  # (samples, vehicles, 3)
+        return np.array([
+            np.subtract(position, [np.interp(t_ns, times, truth[:, i, axis]) for axis in range(3)])
+            for i, t_ns, position in pending if times[0] <= t_ns <= times[-1]
+        ])
 
     def close(self) -> None:
         for step in (self.mocap.stop, self.links.close_all, self.source.close, self.emulator.stop,
