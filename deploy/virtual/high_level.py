@@ -18,7 +18,7 @@ from cfswarm.deploy.virtual.commander import STOP, Setpoint
 from cfswarm.deploy.virtual.crtp import ENOEXEC
 
 CMD_SET_GROUP_MASK, CMD_STOP, CMD_DEFINE_TRAJECTORY = 0, 3, 6
-CMD_TAKEOFF_2, CMD_LAND_2, CMD_GO_TO_2, CMD_START_TRAJECTORY_2 = 7, 8, 12, 13
+CMD_TAKEOFF_2, CMD_LAND_2, CMD_SPIRAL, CMD_GO_TO_2, CMD_START_TRAJECTORY_2 = 7, 8, 11, 12, 13
 CMD_GO_TO_V1, CMD_START_TRAJECTORY_V1 = 4, 5
 TRAJECTORY_LOCATION_MEM, TRAJECTORY_TYPE_POLY4D = 1, 0
 MAX_TRAJECTORIES = 10
@@ -64,6 +64,53 @@ class SmoothMove:
             dds = 420 * tau ** 2 * (1 - tau) ** 2 * (1 - 2 * tau) / d ** 2
         delta = self.goal - self.start
         return Reference(self.start + s * delta, ds * delta, dds * delta, self.yaw_start + s * (self.yaw_goal - self.yaw_start))
+
+    def finished(self, t: float) -> bool:
+        return t >= self.t0 + self.duration
+
+
+@dataclass(frozen=True)
+class SpiralMove:
+    """Around a centre beside the start, radius r0 -> rf, climbing dz, turning phi in `duration`.
+
+    Facing along the path, or towards the centre when `sideways`; the centre lies to the left of the
+    heading when turning counter-clockwise and to the right when clockwise.
+    """
+
+    centre: np.ndarray
+    angle0: float
+    direction: float  # +1 counter-clockwise, -1 clockwise
+    phi: float
+    r0: float
+    rf: float
+    dz: float
+    sideways: bool
+    t0: float
+    duration: float
+
+    @classmethod
+    def start_at(cls, position: np.ndarray, yaw: float, sideways: bool, clockwise: bool, phi: float, r0: float,
+                 rf: float, dz: float, t0: float, duration: float) -> "SpiralMove":
+        direction = -1.0 if clockwise else 1.0
+        angle0 = yaw + math.pi if sideways else yaw - direction * math.pi / 2
+        centre = position - r0 * np.array([math.cos(angle0), math.sin(angle0), 0.0])
+        return cls(centre, angle0, direction, phi, r0, rf, dz, sideways, t0, duration)
+
+    def evaluate(self, t: float) -> Reference:
+        d = max(self.duration, 1e-6)
+        tau = min(max((t - self.t0) / d, 0.0), 1.0)
+        moving = 0.0 < (t - self.t0) < d
+        angle = self.angle0 + self.direction * self.phi * tau
+        radius = self.r0 + (self.rf - self.r0) * tau
+        rate = self.direction * self.phi / d if moving else 0.0
+        radial_rate = (self.rf - self.r0) / d if moving else 0.0
+        c, s_ = math.cos(angle), math.sin(angle)
+        position = self.centre + np.array([radius * c, radius * s_, self.dz * tau])
+        velocity = np.array([radial_rate * c - radius * rate * s_, radial_rate * s_ + radius * rate * c,
+                             self.dz / d if moving else 0.0])
+        acceleration = np.array([-radius * rate * rate * c, -radius * rate * rate * s_, 0.0])
+        yaw = angle + math.pi if self.sideways else angle + self.direction * math.pi / 2
+        return Reference(position, velocity, acceleration, yaw)
 
     def finished(self, t: float) -> bool:
         return t >= self.t0 + self.duration
@@ -133,7 +180,7 @@ class HighLevelCommander:
 
     def reset(self) -> None:
         self.state = PlannerState.IDLE
-        self.plan: SmoothMove | TrajectoryRun | None = None
+        self.plan: SmoothMove | SpiralMove | TrajectoryRun | None = None
         self.hold: Reference | None = None
         self.trajectory_finished = False
         self.trajectories.clear()
@@ -172,14 +219,30 @@ class HighLevelCommander:
                 _, _, height, yaw, use_current_yaw, duration = struct.unpack_from("<BBff?f", payload)
                 return self._takeoff_or_land(cmd == CMD_TAKEOFF_2, height, yaw_rad if use_current_yaw else yaw,
                                              duration, position, yaw_rad, now), None
-            if cmd == CMD_GO_TO_2:
-                _, _, relative, linear, x, y, z, yaw, duration = struct.unpack_from("<BBBBfffff", payload)
+            if cmd in (CMD_GO_TO_2, CMD_GO_TO_V1):
+                if cmd == CMD_GO_TO_2:
+                    _, _, relative, linear, x, y, z, yaw, duration = struct.unpack_from("<BBBBfffff", payload)
+                else:  # protocol < 8
+                    _, _, relative, x, y, z, yaw, duration = struct.unpack_from("<BBBfffff", payload)
+                    linear = False
                 return self._go_to(np.array([x, y, z]), yaw, duration, bool(relative), bool(linear), position,
                                    yaw_rad, now), None
-            if cmd == CMD_START_TRAJECTORY_2:
-                _, _, rel_pos, rel_yaw, rev, traj_id, scale = struct.unpack_from("<BBBBBBf", payload)
+            if cmd in (CMD_START_TRAJECTORY_2, CMD_START_TRAJECTORY_V1):
+                if cmd == CMD_START_TRAJECTORY_2:
+                    _, _, rel_pos, rel_yaw, rev, traj_id, scale = struct.unpack_from("<BBBBBBf", payload)
+                else:  # protocol < 10: one 'relative' flag for the position
+                    _, _, rel_pos, rev, traj_id, scale = struct.unpack_from("<BBBBBf", payload)
+                    rel_yaw = False
                 return self._start_trajectory(traj_id, scale, bool(rel_pos), bool(rel_yaw), bool(rev), position,
                                               yaw_rad, now, memory), None
+            if cmd == CMD_SPIRAL:
+                _, _, sideways, clockwise, phi, r0, rf, dz, duration = struct.unpack_from("<BBBBfffff", payload)
+                start = self._reference_now(position, yaw_rad, now)
+                self.plan = SpiralMove.start_at(start.position.copy(), start.yaw_rad, bool(sideways), bool(clockwise),
+                                                phi, r0, rf, dz, now, duration)
+                self.state = PlannerState.FLYING
+                self.trajectory_finished = False
+                return 0, None
         except struct.error:
             return ENOEXEC, None
         return ENOEXEC, None

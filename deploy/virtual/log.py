@@ -22,6 +22,7 @@ MAX_BLOCKS = 16
 MAX_VARIABLES = 128
 MAX_BLOCK_BYTES = 26
 TIMESTAMP_MASK = 0xFFFFFF
+MAX_CATCH_UP_PERIODS = 3
 
 
 @dataclass(frozen=True)
@@ -94,8 +95,11 @@ class LogSession:
                 block.next_due = math.inf
                 continue
             block.next_due += block.period_s
-            if block.next_due <= now:  # fell behind (the loop stalled): skip missed periods, never burst
-                block.next_due += math.ceil((now - block.next_due) / block.period_s + 1e-9) * block.period_s
+            # A late turn catches up on the next turns (one packet per turn, no burst); a stall longer
+            # than a few periods skips them, as a congested firmware queue would have dropped them.
+            behind = now - block.next_due
+            if behind > MAX_CATCH_UP_PERIODS * block.period_s:
+                block.next_due += math.ceil(behind / block.period_s) * block.period_s
         return packets
 
     def _data_packet(self, block: LogBlock, uptime_ms: int) -> Packet:

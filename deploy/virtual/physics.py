@@ -121,12 +121,14 @@ class SwarmPhysics:
         lim, tg = self.limits, self.targets
         mass_g = lim.mass_kg * GRAVITY
 
-        # Cascaded position -> velocity -> acceleration loop on the estimate.
-        velocity_cmd = tg.velocity + lim.position_gain * tg.position_mask * (tg.position - est_position)
-        horizontal = np.hypot(velocity_cmd[:, 0], velocity_cmd[:, 1])
-        velocity_cmd[:, :2] *= np.minimum(1.0, lim.max_velocity_mps / np.maximum(horizontal, 1e-9))[:, None]
-        np.clip(velocity_cmd[:, 2], -lim.max_vertical_velocity_mps, lim.max_vertical_velocity_mps,
-                out=velocity_cmd[:, 2])
+        # Cascaded position -> velocity -> acceleration loop on the estimate. Like F's position PID, the
+        # position loop's output is limited (xyVelMax, zVelMax); the planner's feed-forward is added on top.
+        correction = lim.position_gain * tg.position_mask * (tg.position - est_position)
+        horizontal = np.hypot(correction[:, 0], correction[:, 1])
+        correction[:, :2] *= np.minimum(1.0, lim.max_velocity_mps / np.maximum(horizontal, 1e-9))[:, None]
+        np.clip(correction[:, 2], -lim.max_vertical_velocity_mps, lim.max_vertical_velocity_mps,
+                out=correction[:, 2])
+        velocity_cmd = tg.velocity + correction
         demand = lim.mass_kg * (lim.velocity_gain * (velocity_cmd - est_velocity) + tg.acceleration)
         demand[:, 2] += mass_g
 

@@ -1,0 +1,68 @@
+"""`cfswarm virtual-swarm` as a user runs it."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+
+
+def _free_base_port(count: int) -> int:
+    for _ in range(50):
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        probe.bind(("127.0.0.1", 0))
+        base = probe.getsockname()[1]
+        probe.close()
+        socks = []
+        try:
+            for i in range(count):
+                socks.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+                socks[-1].bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+def _ping(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(1.0)
+    s.connect(("127.0.0.1", port))
+    try:
+        s.send(struct.pack("<BBd", 0xFC, 0, 1.5))
+        return s.recv(64) == struct.pack("<BBd", 0xF0, 0, 1.5)
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def test_serves_count_crazyflies_prints_uris_and_stops_on_interrupt():
+    base = _free_base_port(3)
+    proc = subprocess.Popen([sys.executable, "-m", "cfswarm", "virtual-swarm", "--count", "3", "--base-port",
+                             str(base), "--latency-ms", "5", "--faulty", "2", "--at", "0.5:1:outage=1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = [proc.stdout.readline().strip() for _ in range(3)]
+        assert lines == [f"cf{i + 1} udp://127.0.0.1:{base + i}" for i in range(3)]
+        assert _ping(base) and _ping(base + 2)
+        time.sleep(0.8)
+        assert not _ping(base + 1)  # the scheduled outage
+        assert _ping(base)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode in (0, 130), err
+
+
+def test_bad_fault_option_names_the_problem():
+    proc = subprocess.run([sys.executable, "-m", "cfswarm", "virtual-swarm", "--count", "1", "--base-port", "0",
+                           "--fault", "latency=5"], capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert "key one of" in proc.stderr and "uplink_latency_ms" in proc.stderr
