@@ -54,6 +54,11 @@ class EmulatorProcess:
         self.process = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
         self.urls = [self.process.stdout.readline().split()[2] for _ in range(count)]
 
+    def cpu_seconds(self) -> float:
+        """user + system CPU time of the emulator process so far (Linux /proc)."""
+        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def stop(self) -> dict[int, dict[str, int]]:
         self.process.send_signal(signal.SIGINT)
         out, _ = self.process.communicate(timeout=20)
@@ -97,9 +102,10 @@ def backend_rate(count: int, signed: bool, kind: str, seconds: float) -> tuple[f
         return sent / elapsed / count, accepted / elapsed / count
 
 
-def swarm_load_cpu(count: int, signed: bool, seconds: float) -> tuple[float, float, float]:
+def swarm_load_cpu(count: int, signed: bool, seconds: float) -> tuple[float, float, float, float]:
     """A flight's load: 100 Hz mocap decimated to 50 Hz poses, 10 Hz policy setpoints re-streamed at 20 Hz,
-    heartbeats and telemetry. Returns (CPU share of one core, poses/s/veh, setpoints/s/veh) in this process."""
+    heartbeats and telemetry. Returns (CPU share of one core here, the same for the emulator process,
+    poses/s/veh, setpoints/s/veh)."""
     with tempfile.TemporaryDirectory() as tmp:
         emulator = EmulatorProcess(count, signed, Path(tmp))
         links = [MavlinkLink(f"mav{i + 1}", url, i + 1, signing_key=KEY if signed else None)
@@ -108,7 +114,8 @@ def swarm_load_cpu(count: int, signed: bool, seconds: float) -> tuple[float, flo
             for link in links:
                 link.connect(5.0)
             before = [link.stats() for link in links]
-            cpu, start, tick = time.process_time(), time.perf_counter(), 0
+            cpu, emulator_cpu = time.process_time(), emulator.cpu_seconds()
+            start, tick = time.perf_counter(), 0
             while time.perf_counter() - start < seconds:
                 for link in links:
                     link.send_pose((1.0, 2.0, 1.0), (0.0, 0.0, 0.3826834, 0.9238795))
@@ -119,6 +126,7 @@ def swarm_load_cpu(count: int, signed: bool, seconds: float) -> tuple[float, flo
                 time.sleep(max(0.0, start + tick * 0.01 - time.perf_counter()))
             elapsed = time.perf_counter() - start
             share = (time.process_time() - cpu) / elapsed
+            emulator_share = (emulator.cpu_seconds() - emulator_cpu) / elapsed
             after = [link.stats() for link in links]
             poses = sum(a.poses_sent - b.poses_sent for a, b in zip(after, before)) / elapsed / count
             setpoints = sum(a.setpoints_sent - b.setpoints_sent for a, b in zip(after, before)) / elapsed / count
@@ -126,7 +134,7 @@ def swarm_load_cpu(count: int, signed: bool, seconds: float) -> tuple[float, flo
             for link in links:
                 link.close()
             emulator.stop()
-        return share, poses, setpoints
+        return share, emulator_share, poses, setpoints
 
 
 def main() -> int:
@@ -145,10 +153,12 @@ def main() -> int:
                 print(f"{kind:<10}{'signed' if signed else 'unsigned':<10}{count:>9}{sent:>13.0f}{accepted:>16.0f}"
                       f"{bare:>13.0f}{sent * count / bare:>14.2f}", flush=True)
     print("Need per vehicle: setpoints >= 20/s (PX4 > 2 Hz), poses 30-50/s. Noisy on a shared 2-core machine.")
-    print(f"\n{'flight load':<22}{'vehicles':>9}{'CPU of one core':>17}{'poses/s/veh':>13}{'setpoints/s/veh':>17}")
+    print(f"\n{'flight load':<12}{'vehicles':>9}{'backend CPU':>13}{'emulator CPU':>14}{'poses/s/veh':>13}"
+          f"{'setpoints/s/veh':>17}   (CPU as a share of one core)")
     for signed in (False, True):
-        share, poses, setpoints = swarm_load_cpu(max(counts), signed, args.seconds * 2)
-        print(f"{'signed' if signed else 'unsigned':<22}{max(counts):>9}{share:>16.1%}{poses:>13.1f}{setpoints:>17.1f}")
+        share, emulator_share, poses, setpoints = swarm_load_cpu(max(counts), signed, args.seconds * 2)
+        print(f"{'signed' if signed else 'unsigned':<12}{max(counts):>9}{share:>13.1%}{emulator_share:>14.1%}"
+              f"{poses:>13.1f}{setpoints:>17.1f}")
     return 0
 
 
