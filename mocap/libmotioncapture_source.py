@@ -22,19 +22,21 @@ import signal
 import time
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
+from types import MappingProxyType
+from typing import Mapping
 
 from cfswarm.mocap.frame import BodyPose, MocapFrame
 from cfswarm.mocap.source import BodyCheck, EventKind, MocapError, MocapEvent
 
 # The configuration keys each compiled-in backend reads (libmotioncapture src/motioncapture.cpp);
 # `hostname` comes from MocapConfig.host. Vicon's point-cloud key really is spelled "pointclout".
-CLIENT_OPTIONS: dict[str, frozenset[str]] = {
+CLIENT_OPTIONS: Mapping[str, frozenset[str]] = MappingProxyType({
     "optitrack": frozenset({"interface_ip", "port_command"}),
     "vicon": frozenset({"enable_objects", "enable_pointclout"}),
     "qualisys": frozenset({"port", "enable_objects", "enable_pointcloud"}),
     "vrpn": frozenset(),
     "mock": frozenset({"rigid_bodies", "pointcloud", "frequency"}),
-}
+})
 CLIENT_MEMORY_LIMIT_BYTES = 2 << 30
 # Backends libmotioncapture has but the PyPI wheel was built without.
 NOT_IN_WHEEL = frozenset({"nokov", "fzmotion", "motionanalysis", "optitrack_closed_source"})
