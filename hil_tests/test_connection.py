@@ -35,7 +35,8 @@ def test_connects_with_both_tocs_and_every_parameter_value(rig, swarm_factory, w
     assert telemetry.connected
     assert 3.0 < telemetry.battery_v < 4.3
     assert telemetry.supervisor is not None
-    assert 0.0 < telemetry.link_latency_ms < 50.0  # cflib's ping p95; loopback or a healthy radio link
+    # cflib's ping p95: about 1 ms on an idle loopback, a few ms on a healthy radio; generous for a loaded CI
+    assert 0.0 < telemetry.link_latency_ms < 250.0
 
 
 def test_second_connection_comes_from_the_toc_cache(rig, tmp_path):
