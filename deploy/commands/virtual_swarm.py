@@ -70,6 +70,11 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         swarm.stop()
+    for cf in swarm.crazyflies:
+        stats = cf.stats
+        print(f"{cf.name}: rx {stats.rx} tx {stats.tx} dropped {stats.dropped} garbled {stats.garbled} "
+              f"unknown port {stats.unknown_port} unknown channel {stats.unknown_channel} "
+              f"out of range {stats.out_of_range}", file=sys.stderr)
     return 0
 
 

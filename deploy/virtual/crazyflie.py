@@ -90,7 +90,7 @@ class VirtualCrazyflie:
         self._pending_calls: collections.deque = collections.deque()  # run on the loop thread
         start = tuple(float(v) for v in physics.position[index])
         self.params = ParamStore(variables.param_toc(start), on_change=self._param_changed)
-        self.param_service = ParamService(self.params, protocol_version)
+        self.param_service = ParamService(self.params)
         self.log_service = LogService(variables.log_toc(self))
         self.memory = MemoryService()
         self.commander = SetpointArbiter()
@@ -233,6 +233,7 @@ class VirtualCrazyflie:
     def _boot(self, now: float) -> None:
         self.boot_time = now
         self.params.load_defaults()
+        self._preflight_timeout_s = self.params.get("supervisor.prefltTimeout") / 1000.0
         for session in self.sessions.values():
             session.log.reset()
         self.sessions.clear()
@@ -249,7 +250,9 @@ class VirtualCrazyflie:
 
     def _param_changed(self, ident: int, value: float) -> None:
         name = self.params.toc.entries[ident].full_name
-        if name == "kalman.resetEstimation" and value:
+        if name == "supervisor.prefltTimeout":
+            self._preflight_timeout_s = value / 1000.0
+        elif name == "kalman.resetEstimation" and value:
             self.estimator.reset(self.index, self._initial_position(), rng_bias=False)
         elif name == "stabilizer.stop" and value:
             self.supervisor.lock("stabilizer.stop")
@@ -539,6 +542,6 @@ class VirtualCrazyflie:
         airborne = bool(not p.on_ground[i])
         was_locked = self.supervisor.locked
         self.supervisor.update(now, airborne, bool(p.on_ground[i]), float(p.impact_speed[i]),
-                               p.limits.crash_speed_mps)
+                               p.limits.crash_speed_mps, self._preflight_timeout_s)
         if self.supervisor.locked and not was_locked:
             logger.warning("%s locked: %s", self.name, self.supervisor.lock_reason)

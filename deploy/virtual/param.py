@@ -101,9 +101,8 @@ class ParamStore:
 class ParamService:
     """Answers every param channel for one vehicle."""
 
-    def __init__(self, store: ParamStore, protocol_version: int):
+    def __init__(self, store: ParamStore):
         self.store = store
-        self.protocol_version = protocol_version
 
     @property
     def toc(self) -> Toc[ParamSpec]:

@@ -17,7 +17,6 @@ REPLY_FLAG = 0x80
 SETPOINT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
 SETPOINT_SHUTDOWN_S = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
 EMERGENCY_STOP_WATCHDOG_S = 1.0  # DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
-PREFLIGHT_TIMEOUT_S = 30.0  # supervisor.prefltTimeout
 TUMBLE_RIGHTING_S = 2.0  # a tumbled vehicle lying still for this long is upright again (picked up)
 
 
@@ -107,7 +106,8 @@ class Supervisor:
     def feed_emergency_watchdog(self, now: float) -> None:
         self.emergency_watchdog_deadline = now + EMERGENCY_STOP_WATCHDOG_S
 
-    def update(self, now: float, airborne: bool, on_ground: bool, impact_speed: float, crash_speed: float) -> None:
+    def update(self, now: float, airborne: bool, on_ground: bool, impact_speed: float, crash_speed: float,
+               preflight_timeout_s: float) -> None:
         """Once per physics step: flying state, crashes, the e-stop watchdog, preflight disarm."""
         if now > self.emergency_watchdog_deadline:
             self.lock("emergency-stop watchdog expired")
@@ -121,7 +121,7 @@ class Supervisor:
         if self.flying and not airborne:
             self.armed_at = now
         self.flying = airborne
-        if (self.armed and not self.auto_arm and not self.flying and now - self.armed_at > PREFLIGHT_TIMEOUT_S):
+        if (self.armed and not self.auto_arm and not self.flying and now - self.armed_at > preflight_timeout_s):
             self.armed = False
 
     @staticmethod

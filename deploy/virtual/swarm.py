@@ -28,6 +28,7 @@ from cfswarm.mocap.frame import BodyPose
 logger = logging.getLogger(__name__)
 
 MAX_CATCH_UP_STEPS = 5
+CATCH_UP_BUDGET_S = 0.002
 GRID_SPACING_M = 0.5
 
 
@@ -178,14 +179,16 @@ class VirtualSwarm:
             for cf in self.crazyflies:
                 self._guarded(cf.service, now)
             if now >= next_step:
+                # Catch up a few cheap steps at once, but go back to the sockets after a slow one:
+                # a request waits at most one physics step, however far behind physics is.
                 steps = 0
-                while now >= next_step and steps < MAX_CATCH_UP_STEPS:
+                while now >= next_step and steps < MAX_CATCH_UP_STEPS and clock() - now < CATCH_UP_BUDGET_S:
                     self._guarded(self._step, next_step)
                     next_step += self._dt
                     steps += 1
-                if now >= next_step:
+                if now - next_step > MAX_CATCH_UP_STEPS * self._dt:
                     self.physics_overruns += 1
-                    next_step = now + self._dt
+                    next_step = now
 
     def _guarded(self, function, now: float) -> None:
         """One vehicle's bug must not stop the loop that serves all of them."""

@@ -83,6 +83,7 @@ def test_spiral_turns_around_a_centre(swarm, connect, mocap):
         assert swarm.wait_until(lambda: not vcf.is_flying, 3.0)
 
 
+@pytest.mark.filterwarnings("ignore:Using legacy:DeprecationWarning", "ignore:The supervisor subsystem:UserWarning")
 def test_legacy_protocol_version_paths(connect, mocap):
     """Reporting protocol 7 (like CrazySim's SITL) makes cflib use its legacy code paths; they work too."""
     with VirtualSwarm(count=1, base_port=0, protocol_version=7) as swarm:

@@ -83,3 +83,19 @@ def test_bind_conflict_names_the_port_and_the_fix():
             assert str(port) in str(exc) and "--base-port" in str(exc)
         else:
             raise AssertionError("a second swarm on a taken port must fail")
+
+
+def test_connection_is_served_while_physics_lags(swarm, connect):
+    """Each physics step made 15 ms slow (4x the step period): cflib still connects and talks."""
+    real_step = swarm.physics.step
+
+    def slow_step(*args):
+        time.sleep(0.015)
+        real_step(*args)
+
+    swarm.physics.step = slow_step
+    t0 = time.monotonic()
+    with connect(swarm.uris[1]) as scf:
+        assert scf.cf.param.get_value("cpu.flash") == "1024"
+    assert time.monotonic() - t0 < 15.0
+    assert swarm.physics_overruns > 0
