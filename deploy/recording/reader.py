@@ -8,17 +8,21 @@ corrupt is refused with a FlightLogError that names the file and suggests `cfswa
 from __future__ import annotations
 
 import base64
+import bisect
 import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, BinaryIO, Callable, Iterable, Iterator
 
 import numpy as np
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import McapError
+from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
-from mcap.records import Schema
+from mcap.records import Chunk, Message, Schema
+from mcap.stream_reader import breakup_chunk
+from mcap.summary import Summary
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from zstandard import ZstdError
 
@@ -34,7 +38,12 @@ class FlightLogError(RuntimeError):
 
 def decode_json(data: bytes) -> Any:
     """A JSON channel's message, with recorder.encode_json's packed arrays back as (read-only) numpy arrays."""
-    return json.loads(data, object_hook=_unpack_array)
+    return _JSON_DECODER.decode(data.decode())
+
+
+class _JsonDecoderFactory(DecoderFactory):
+    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[bytes], Any] | None:
+        return decode_json if message_encoding == "json" else None
 
 
 def _unpack_array(value: dict) -> Any:
@@ -44,9 +53,9 @@ def _unpack_array(value: dict) -> Any:
     return value
 
 
-class _JsonDecoderFactory(DecoderFactory):
-    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[bytes], Any] | None:
-        return decode_json if message_encoding == "json" else None
+# Stateless, so one serves every log; json.loads(object_hook=...) would build a decoder per message.
+_JSON_DECODER = json.JSONDecoder(object_hook=_unpack_array)
+
 
 
 @dataclass(frozen=True)
@@ -65,6 +74,36 @@ class LogMessage:
     data: Any  # dict for a JSON channel, a protobuf message for a Foxglove typed channel
 
 
+def _in_log_time_order(stream: BinaryIO, summary: Summary, channel_ids: set[int], start_ns: int | None,
+                       end_ns: int | None) -> Iterator[Message]:
+    """The messages of `channel_ids` in log-time order (file order among equal times), chunk by chunk.
+
+    Why not McapReader.iter_messages(log_time_order=True): it pushes every message through a heap of
+    Python objects, which made reading 3x slower than decoding. A recorder writes chunks nearly in time
+    order, so a buffer sorted by Timsort (linear on such runs) does the same with far less work: messages
+    older than the next chunk's first message can no longer be preceded by anything and are released.
+    """
+    chunks = sorted(
+        (c for c in summary.chunk_indexes
+         if not channel_ids.isdisjoint(c.message_index_offsets)
+         and (start_ns is None or c.message_end_time >= start_ns)
+         and (end_ns is None or c.message_start_time < end_ns)),
+        key=lambda c: (c.message_start_time, c.chunk_start_offset),
+    )
+    pending: list[Message] = []
+    for i, chunk_index in enumerate(chunks):
+        stream.seek(chunk_index.chunk_start_offset + 1 + 8)  # past the record's opcode and length
+        chunk = Chunk.read(ReadDataStream(stream))
+        pending += [r for r in breakup_chunk(chunk, validate_crc=True)
+                    if isinstance(r, Message) and r.channel_id in channel_ids
+                    and (start_ns is None or r.log_time >= start_ns) and (end_ns is None or r.log_time < end_ns)]
+        pending.sort(key=lambda m: m.log_time)
+        horizon = chunks[i + 1].message_start_time if i + 1 < len(chunks) else None
+        released = len(pending) if horizon is None else bisect.bisect_left(pending, horizon, key=lambda m: m.log_time)
+        yield from pending[:released]
+        del pending[:released]
+
+
 def _recover_hint(path: Path) -> str:
     return f"run `cfswarm recover {path}` to salvage what it holds into a new file"
 
@@ -77,6 +116,7 @@ class FlightLog:
         self._stream = stream
         self._reader = reader
         self._summary = summary
+        self._factories = (_JsonDecoderFactory(), ProtobufDecoderFactory())
         self.channels: dict[str, ChannelInfo] = {}
         for channel in summary.channels.values():
             schema = summary.schemas.get(channel.schema_id)
@@ -101,8 +141,7 @@ class FlightLog:
             raise FlightLogError(f"{path}: no such flight log")
         stream = path.open("rb")
         try:
-            reader = SeekingReader(stream, validate_crcs=True,
-                                   decoder_factories=[_JsonDecoderFactory(), ProtobufDecoderFactory()])
+            reader = SeekingReader(stream, validate_crcs=True)
             summary = reader.get_summary()
         except _FORMAT_ERRORS as error:
             stream.close()
@@ -129,17 +168,44 @@ class FlightLog:
         self, topics: Iterable[str] | None = None, *, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[LogMessage]:
         """Messages of `topics` (all when None) with start_ns <= log time < end_ns, decoded, in log-time order."""
-        wanted = None if topics is None else list(topics)
-        decoded = self._reader.iter_decoded_messages(wanted, log_time_order=True,
-                                                     starting_at=start_ns, ending_before=end_ns)
-        for _, channel, message, data in self._guard(decoded):
+        decoders: dict[int, Callable[[bytes], Any]] = {}
+        for channel, message in self._records(topics, start_ns, end_ns):
+            decode = decoders.get(channel.id)
+            if decode is None:
+                decode = decoders[channel.id] = self._decoder(channel)
+            try:
+                data = decode(message.data)
+            except Exception as error:  # noqa: BLE001 - json, protobuf: any undecodable payload is damage
+                raise FlightLogError(f"{self.path}: a {channel.topic} message at log time {message.log_time} "
+                                     f"does not decode ({error}); {_recover_hint(self.path)}") from error
             yield LogMessage(channel.topic, message.log_time, data)
 
     def raw_messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[ChannelInfo, int, bytes]]:
         """(channel, log time, encoded bytes) in log-time order, for copying a log without decoding it."""
-        wanted = None if topics is None else list(topics)
-        for _, channel, message in self._guard(self._reader.iter_messages(wanted, log_time_order=True)):
+        for channel, message in self._records(topics, None, None):
             yield self.channels[channel.topic], message.log_time, message.data
+
+    def _records(self, topics: Iterable[str] | None, start_ns: int | None,
+                 end_ns: int | None) -> Iterator[tuple[Any, Message]]:
+        summary = self._summary
+        wanted = None if topics is None else set(topics)
+        ids = {cid for cid, c in summary.channels.items() if wanted is None or c.topic in wanted}
+        if summary.chunk_indexes:
+            records = ((summary.channels[m.channel_id], m)
+                       for m in _in_log_time_order(self._stream, summary, ids, start_ns, end_ns))
+        else:  # an unchunked file (not one of ours): the mcap reader streams it
+            records = ((c, m) for _, c, m in self._reader.iter_messages(
+                wanted, log_time_order=True, starting_at=start_ns, ending_before=end_ns))
+        yield from self._guard(records)
+
+    def _decoder(self, channel: Any) -> Callable[[bytes], Any]:
+        schema = self._summary.schemas.get(channel.schema_id)
+        for factory in self._factories:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+            if decoder is not None:
+                return decoder
+        raise FlightLogError(f"{self.path}: no decoder for {channel.topic} ({channel.message_encoding}, "
+                             f"schema {schema.name if schema else None})")
 
     def _guard(self, records: Iterator[Any]) -> Iterator[Any]:
         try:

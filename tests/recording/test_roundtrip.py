@@ -176,3 +176,22 @@ def test_an_unwritable_place_is_a_clear_error(flight_log, tmp_path):
     with pytest.raises(ValueError, match="queue_size"):
         Recorder(tmp_path / "x.mcap", run_info(SyntheticMission()), queue_size=0)
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_messages_come_in_log_time_order_across_overlapping_chunks(tmp_path):
+    """Producers on several threads stamp their own times: chunks overlap in time, and the reader sorts."""
+    path = tmp_path / "overlap.mcap"
+    rng = np.random.default_rng(3)
+    stamps = [int(t) for t in 100_000_000 + np.arange(2000) * 1_000_000 + rng.integers(-40_000_000, 40_000_000, 2000)]
+    with Recorder(path, run_info(SyntheticMission()), chunk_size=4096, queue_size=10_000) as recorder:
+        for i, t_ns in enumerate(stamps):
+            recorder.write(topics.ACTION, t_ns, {"t_ns": t_ns, "step": i, "agents": {}})
+    with path.open("rb") as stream:
+        assert len(make_reader(stream).get_summary().chunk_indexes) > 20  # the case under test: many chunks
+    with FlightLog.open(path) as log:
+        times = [m.log_time_ns for m in log.messages([topics.ACTION])]
+        assert times == sorted(stamps)
+        window = [m.log_time_ns for m in log.messages([topics.ACTION], start_ns=500_000_000, end_ns=900_000_000)]
+        assert window == [t for t in sorted(stamps) if 500_000_000 <= t < 900_000_000]
+        steps_at_equal_times = [m.data["step"] for m in log.messages([topics.ACTION])]
+        assert len(set(steps_at_equal_times)) == len(stamps)
