@@ -16,6 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--base-port", type=int, default=14540,
                         help="UDP port of system id 1; the others follow (default 14540; 0 picks free ports)")
     parser.add_argument("--host", default="127.0.0.1", help="loopback address to bind (default 127.0.0.1)")
+    parser.add_argument("--gcs-port", type=int, default=None,
+                        help="also stream to this local UDP port from the start, as PX4 SITL does "
+                             "(14550 for QGroundControl); without it a vehicle answers whoever speaks first")
     parser.add_argument("--signing-key-file", default=None,
                         help="file of 64-hex-digit keys, one per vehicle (or one for all): accept only signed traffic")
     parser.add_argument("--faults", default="",
@@ -51,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         bodies = args.bodies.split(",") if args.bodies else None
         emulator = MavlinkEmulator(args.count, args.base_port, args.host, signing_keys=keys, truth_board=board,
                                    body_names=bodies, faults=faults, seed=args.seed,
-                                   flavour=args.flavour)
+                                   flavour=args.flavour, gcs_ports=args.gcs_port)
         emulator.start()
     except (ValueError, OSError) as exc:
         print(f"mavlink-emulator: {exc}", file=sys.stderr)

@@ -212,6 +212,7 @@ class MavlinkEmulator:
         tick_hz: float = 100.0,
         seed: int = 0,
         flavour: str = "px4",
+        gcs_ports: Sequence[int] | int | None = None,
     ):
         if count < 1:
             raise ValueError("the MAVLink emulator needs count >= 1 vehicles")
@@ -227,6 +228,9 @@ class MavlinkEmulator:
         self.base_port = base_port
         self.host = host
         self._keys = self._per_vehicle(signing_keys, "signing_keys", (bytes, bytearray))
+        # PX4 SITL streams to a fixed ground-station port from boot (QGroundControl listens on 14550);
+        # without one a vehicle waits to hear from its ground station first.
+        self._gcs_ports = self._per_vehicle(gcs_ports, "gcs_ports", int)
         self._faults = self._per_vehicle(faults, "faults", FaultConfig) if faults is not None else [FaultConfig()] * count
         self._positions = list(start_positions) if start_positions is not None else \
             [(float(i), 0.0, 0.0) for i in range(count)]
@@ -261,7 +265,9 @@ class MavlinkEmulator:
 
     @property
     def urls(self) -> list[str]:
-        """What a MavlinkLink (or MAVSDK as udpout://) connects to, one per vehicle."""
+        """What a MavlinkLink (or MAVSDK as udpout://) connects to, one per vehicle.
+
+        With gcs_ports a ground station may instead listen with udpin:<host>:<gcs port>."""
         return [f"udpout:{self.host}:{v.port}" for v in self.vehicles]
 
     @property
@@ -288,6 +294,8 @@ class MavlinkEmulator:
                 vehicle = EmulatedVehicle(i + 1, sock, airframe, self._autopilot_params, self._keys[i],
                                           self._faults[i], seed=self._seed * 1000 + i, flavour=self.flavour)
                 vehicle.faults = self._faults[i]
+                if self._gcs_ports[i] is not None:
+                    vehicle.gcs_address = (self.host, self._gcs_ports[i])
                 self.vehicles.append(vehicle)
                 self._selector.register(sock, selectors.EVENT_READ, vehicle)
         except BaseException:

@@ -6,7 +6,7 @@ import pytest
 
 from cfswarm.deploy.mavlink_emulator import FaultConfig
 from cfswarm.deploy.radio.base import LinkError
-from cfswarm.deploy.radio.mavlink_link import MavlinkLink, MavlinkSwarm
+from cfswarm.deploy.radio.mavlink_link import MavlinkLink, MavlinkSwarm, mavlink
 
 
 def test_outage_of_one_vehicle_is_detected_and_recovers(start_emulator, open_link, wait_until):
@@ -97,3 +97,20 @@ def test_the_ground_station_socket_stays_on_loopback(start_emulator, open_link):
     link = open_link(emulator)
     assert link._conn.port.getsockname()[0] == "127.0.0.1"  # not the 0.0.0.0 a bare sendto would pick
     assert emulator.vehicles[0].socket.getsockname()[0] == "127.0.0.1"
+
+
+def test_a_listening_ground_station_gets_the_stream_first(start_emulator):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    emulator = start_emulator(1, gcs_ports=port)  # PX4 SITL style: the vehicle speaks first
+    link = MavlinkLink("mav1", f"udpin:127.0.0.1:{port}", 1)
+    try:
+        link.connect(5.0)
+        assert link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_HEARTBEAT)) \
+            == mavlink.MAV_RESULT_ACCEPTED  # and our replies reach the vehicle
+        assert link.telemetry().connected
+    finally:
+        link.close()
