@@ -99,3 +99,15 @@ def test_dead_vehicle_during_connection_times_out_with_the_stage_reached(rig, li
     late = CflibLink("cf0", rig.uris[0], link_config)
     with pytest.raises(LinkError, match="no answer"):
         late.connect(1.0)
+
+
+def test_a_vanished_crazyflie_shows_as_disconnected_with_the_reason(rig, link):
+    """Closing the virtual Crazyflie's socket is what ECONNREFUSED looks like on loopback: cflib's
+    connection_lost fires, and the link reports it (over radio, a lost Crazyflie shows as stale telemetry)."""
+    rig.virtual.stop()
+    deadline = time.monotonic() + 3.0
+    while link.telemetry().connected and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not link.telemetry().connected
+    assert "nothing is listening" in link.lost_reason
+    link.send_velocity((0.0, 0.0, 0.0))  # sends on a lost link are dropped, never raised into the loop

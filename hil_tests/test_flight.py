@@ -6,8 +6,12 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from cfswarm.deploy.radio.cflib_streamer import PeriodicSender, PeriodicTask
 from cfswarm.deploy.radio.cflib_trajectory import TrajectoryPiece
+
+pytestmark = pytest.mark.hardware  # flies the CFSWARM_URIS Crazyflies when set
 
 HEIGHT = 0.5  # above the starting point
 

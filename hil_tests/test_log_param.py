@@ -10,6 +10,8 @@ from cfswarm.deploy.radio.base import LinkError
 from cfswarm.deploy.radio.cflib_link import CflibLink
 from cfswarm.deploy.radio.cflib_streamer import PeriodicSender, PeriodicTask
 
+pytestmark = pytest.mark.hardware  # flies the CFSWARM_URIS Crazyflies when set
+
 PERSISTENT = "ring.effect"
 
 

@@ -12,8 +12,12 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from cfswarm.deploy.radio.cflib_link import CflibLink
 from cfswarm.deploy.radio.cflib_streamer import PeriodicSender, PeriodicTask
+
+pytestmark = pytest.mark.hardware  # flies the CFSWARM_URIS Crazyflies when set
 
 HEIGHT = 0.4
 
