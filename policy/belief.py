@@ -10,24 +10,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cfswarm.consensus.gp import GPConfig
-from cfswarm.consensus.graph import consensus_weights
-from cfswarm.consensus.grid import MapGrid
-from cfswarm.consensus.team import GPTeam
+from cfswarm.consensus import GPConfig, GPTeam, MapGrid, consensus_weights
 from cfswarm.policy.observation import ObservationSpec
 
 if TYPE_CHECKING:
     from cfswarm.policy.env import GPParams
-
-SIGNAL_AMPLITUDE = 1.0  # A^m (paper)
-SIGNAL_WIDTH_SQ = 0.06  # h(d) = exp(-0.5 d^2 / 0.06) (paper)
-
-
-def signal_field(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """phi(x) = sum_m A h(|p_m - x|): points (..., 2), targets (..., M, 2) broadcast with points[..., None, :]."""
-    diff = points[..., None, :] - targets
-    return SIGNAL_AMPLITUDE * np.exp(-0.5 * np.sum(diff * diff, axis=-1) / SIGNAL_WIDTH_SQ).sum(axis=-1)
-
 
 class TeamBelief:
     """GP maps of every agent of B environments, (B, N, H, W)."""

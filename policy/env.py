@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from cfswarm.consensus.graph import comm_graph
-from cfswarm.policy.belief import TeamBelief, signal_field
+from cfswarm.consensus import MapGrid, SignalField, comm_graph
+from cfswarm.policy.belief import TeamBelief
 from cfswarm.policy.observation import (
     GP_CHANNELS,
     GROUND_TRUTH_CHANNELS,
@@ -125,17 +125,17 @@ def sample_layout(
 class BatchedTargetSearchEnv:
     """B independent episodes of one scenario, stepped together with numpy; shapes (B, N, ...).
 
-    Episode b of seed s is drawn from its own generator (s, b), so the first k episodes of a run do
-    not depend on the batch size (10-episode parity figures are the first 10 of a 100-episode run).
+    Environment b of seed s draws from its own generator (s, first_episode + b), so episode k of a
+    run does not depend on the batch size or on how a long run is cut into batches.
     """
 
-    def __init__(self, config: EnvConfig, batch_size: int, seed: int = 0):
+    def __init__(self, config: EnvConfig, batch_size: int, seed: int = 0, first_episode: int = 0):
         if batch_size < 1:
             raise ValueError("batch_size must be at least 1")
         self.config = config
         self.batch_size = batch_size
         self.spec = config.observation_spec
-        self._seed = seed
+        self.first_episode = first_episode
         self._rngs = self._spawn_rngs(seed)
         self._belief = (
             TeamBelief(config.gp, self.spec, batch_size, config.scenario.n_agents) if config.map_mode == "gp" else None
@@ -143,7 +143,7 @@ class BatchedTargetSearchEnv:
         self.state: WorldState | None = None
 
     def _spawn_rngs(self, seed: int) -> list[np.random.Generator]:
-        return [np.random.default_rng([seed, b]) for b in range(self.batch_size)]
+        return [np.random.default_rng([seed, self.first_episode + b]) for b in range(self.batch_size)]
 
     @property
     def n_agents(self) -> int:
@@ -152,7 +152,6 @@ class BatchedTargetSearchEnv:
     def reset(self, seed: int | None = None) -> Observation | None:
         """New layouts for all B environments (seed given: restart every generator from it)."""
         if seed is not None:
-            self._seed = seed
             self._rngs = self._spawn_rngs(seed)
         cfg = self.config
         layouts = [sample_layout(rng, cfg.scenario, cfg.spawn, cfg.physics.half_size) for rng in self._rngs]
@@ -184,7 +183,9 @@ class BatchedTargetSearchEnv:
     def _measure(self) -> np.ndarray:
         """Noisy signal y = phi(x) + n at every agent, (B, N)."""
         state = self.state
-        clean = signal_field(state.agent_pos, state.target_pos[:, None])
+        clean = SignalField(state.target_pos).value(state.agent_pos)
+        # one generator per environment (not consensus.VirtualSensor's per-agent streams over the
+        # batch) so that episode b is the same whatever the batch size
         noise = np.stack([rng.normal(0.0, self.config.gp.sigma_n, self.n_agents) for rng in self._rngs])
         return clean + noise
 
@@ -197,11 +198,9 @@ class BatchedTargetSearchEnv:
             self._belief.update(state.agent_pos, self._measure(), neighbours)
             mean, std = self._belief.maps()
         else:
-            axis = self.spec.pixel_centres()
-            gx, gy = np.meshgrid(axis, axis)  # row <-> y, column <-> x
-            grid = np.stack([gx, gy], axis=-1)  # (H, W, 2)
-            field_ = signal_field(grid[None, None], state.target_pos[:, None, None, None])  # (B, 1, H, W)
-            mean = np.broadcast_to(field_, (self.batch_size, self.n_agents) + field_.shape[-2:])
+            grid = MapGrid(self.spec.image_size, self.spec.image_size)
+            truth = grid.image(SignalField(state.target_pos).value(grid.points))  # (B, H, W)
+            mean = np.broadcast_to(truth[:, None], (self.batch_size, self.n_agents) + truth.shape[-2:])
             std = np.zeros_like(mean)
         return build_observation(
             mean, std, state.agent_pos, state.agent_vel, neighbours, state.obstacle_pos, self.spec

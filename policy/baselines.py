@@ -1,0 +1,241 @@
+"""Baseline policies behind the Policy interface: hover, random, and a classical search-and-track
+controller on the same GP maps the learned actor sees.
+
+The classical controller runs per agent on that agent's own information only (its GP maps, its
+position and velocity, the positions its neighbours broadcast, the known obstacles), so it can fly
+decentralised exactly like the actor. Each step, agent i:
+1. finds candidate targets: local maxima of its GP mean above `peak_threshold`;
+2. solves the Hungarian assignment of itself and its neighbours to those candidates (cost =
+   distance); if it gets one, that candidate is its goal (tracking);
+3. otherwise it explores: its goal maximises an upper-confidence score, blurred over the sensing
+   footprint, minus a travel cost, restricted softly to its own Voronoi cell among its neighbours
+   (so explorers spread out instead of flocking);
+4. flies to the goal with a deadbeat velocity controller that inverts the MPE dynamics, after
+   projecting the desired velocity so that it never closes in on a neighbour or an obstacle
+   faster than the remaining safety margin allows.
+Tuning is documented in BENCHMARKS.md (training seeds differ from the evaluation seeds).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.ndimage import gaussian_filter, maximum_filter
+from scipy.signal import fftconvolve
+from scipy.optimize import linear_sum_assignment
+
+from cfswarm.policy.observation import Observation
+from cfswarm.policy.physics import PhysicsParams
+
+
+class HoverPolicy:
+    """Zero force: an agent coasts to a stop and stays (the do-nothing bar)."""
+
+    name = "hover"
+
+    def reset(self, seed: int | None = None) -> None:
+        """Stateless."""
+
+    def act(self, observation: Observation) -> np.ndarray:
+        return np.zeros(observation.positions.shape)
+
+
+class RandomPolicy:
+    """Uniform actions in [-1, 1]^2, from a generator reseeded at every reset."""
+
+    name = "random"
+
+    def __init__(self, seed: int = 0):
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+
+    def act(self, observation: Observation) -> np.ndarray:
+        return self._rng.uniform(-1.0, 1.0, observation.positions.shape)
+
+
+@dataclass(frozen=True)
+class ClassicalParams:
+    noise_std: float = 0.1  # sigma_n of the sensor: how far a GP mean value can be trusted
+    mean_noise_floor: float = 0.05  # GP-mean error that stays at any noise level (KL truncation, prior)
+    trusted_confidence: float = 0.7  # GP-mean pixels with 1 - std^2 below this are not evidence
+    evidence_scale: float = 0.05  # pixels are correlated: scales the per-pixel log-likelihood sum
+    detect_llr: float = 4.0  # log-likelihood ratio above which a local maximum is taken for a target
+    peak_window: int = 3  # pixels of the local-maximum test
+    mean_peak: float = 0.6  # a GP-mean local maximum this high is a target candidate too, and ...
+    merge_radius: float = 0.3  # ... replaces matched-filter candidates this close to it
+    explore_cap: float = 3.0  # cap of exp(LLR) in the explore value (partial evidence attracts)
+    explore_length: float = 0.7  # distance scale of the expected-reward kernel (the reward's d_char)
+    agent_margin: float = 0.13  # keep centres this far apart (collision below 0.10)
+    obstacle_margin: float = 0.18  # keep this far from obstacle centres (collision below 0.15)
+    approach_gain: float = 0.5  # fraction of the remaining margin that may be closed in one step
+    arrive_gain: float = 0.5  # fraction of the goal distance covered in one step near the goal
+    signal_width_sq: float = 0.06  # the target signal model h(d) = exp(-0.5 d^2 / width_sq), A = 1
+    signal_amplitude: float = 1.0
+
+
+class ClassicalSearchTrackPolicy:
+    """Evidence-map target assignment + exploration + margin-keeping deadbeat control (module doc)."""
+
+    name = "classical"
+
+    def __init__(self, params: ClassicalParams = ClassicalParams(), physics: PhysicsParams = PhysicsParams()):
+        self.params = params
+        self.physics = physics
+
+    @classmethod
+    def for_environment(cls, noise_std: float, physics: PhysicsParams, params: ClassicalParams = ClassicalParams()):
+        """The controller tuned for a sensor of `noise_std` and the given dynamics."""
+        return cls(replace(params, noise_std=noise_std), physics)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Stateless: every step re-plans from the current maps."""
+
+    def act(self, observation: Observation) -> np.ndarray:
+        lead = observation.batch_shape
+        n = observation.n_agents
+        mean, std, positions, velocities, neighbours, obstacles = _flatten(observation)
+        axis = observation.spec.pixel_centres()
+        llr = self.log_likelihood_ratio(mean, std, axis)
+        explore = self._explore_goals(llr, positions, velocities, neighbours, axis)
+        p = self.params
+        window = (1, 1, p.peak_window, p.peak_window)
+        llr_peaks = (llr >= p.detect_llr) & (llr == maximum_filter(llr, size=window))
+        mean_peaks = (mean >= p.mean_peak) & (mean == maximum_filter(mean, size=window))
+        goals = np.stack([
+            self._team_goals(axis, *team) for team in zip(llr_peaks, mean_peaks, explore, positions, neighbours)
+        ])  # (T, N, 2)
+        desired = self._desired_velocity(positions, velocities, goals, neighbours, obstacles)
+        return self._action_for(desired, velocities).reshape(lead + (n, 2))
+
+    # -- planning ----------------------------------------------------------------------------
+    def log_likelihood_ratio(self, mean: np.ndarray, std: np.ndarray, axis: np.ndarray) -> np.ndarray:
+        """(..., H, W) maps -> log-likelihood ratio of "a target at p" against "none" for every pixel p.
+
+        Only pixels near data are used: the E = 40 model extrapolates like a polynomial fit and can
+        show a bump of 0.3 where nothing was measured (std ~0.6 there), so a pixel x counts with
+        rho(x) = ramp of the confidence w = 1 - std^2 (paper-mode std: 1 where nothing was measured)
+        from `trusted_confidence` (rho = 0) to 1.5x the distance to 1 (rho = 1). With the template
+        h_p(x) = h(|x - p|), the correlation C = sum rho m h_p and the energy E = sum rho w h_p^2,
+            LLR(p) = scale / s^2 * (A C - A^2 E / 2)   (a Gaussian matched filter).
+        """
+        p = self.params
+        pixel = axis[1] - axis[0]
+        offsets = np.arange(-(len(axis) - 1), len(axis)) * pixel
+        d_sq = offsets[:, None] ** 2 + offsets[None, :] ** 2
+        template = np.exp(-0.5 * d_sq / p.signal_width_sq)
+        weight = np.clip(1.0 - std * std, 0.0, 1.0)
+        lo = p.trusted_confidence
+        rho = np.clip((weight - lo) / (0.6 * (1.0 - lo)), 0.0, 1.0)
+        axes = (-2, -1)
+        correlation = fftconvolve(rho * mean, template[None, None], mode="same", axes=axes)
+        energy = fftconvolve(rho * weight, (template * template)[None, None], mode="same", axes=axes)
+        variance = p.noise_std**2 + p.mean_noise_floor**2
+        a = p.signal_amplitude
+        return p.evidence_scale / variance * (a * correlation - 0.5 * a * a * energy)
+
+    def _candidates(self, axis, llr_peaks, mean_peaks) -> np.ndarray:
+        """Target candidates (K, 2) of one agent: the matched filter finds targets from afar but leans
+        towards the data; once the GP mean itself peaks high, that peak is the better estimate."""
+        rows, cols = np.nonzero(mean_peaks)
+        strong = np.stack([axis[cols], axis[rows]], axis=-1)
+        rows, cols = np.nonzero(llr_peaks)
+        weak = np.stack([axis[cols], axis[rows]], axis=-1)
+        if len(strong) and len(weak):
+            far = np.linalg.norm(weak[:, None] - strong[None], axis=-1).min(axis=1) > self.params.merge_radius
+            weak = weak[far]
+        return np.concatenate([strong, weak])
+
+    def _team_goals(self, axis, llr_peaks, mean_peaks, explore, positions, neighbours) -> np.ndarray:
+        """Goals (N, 2) of one team; agent i plans on its own maps with itself and its neighbours."""
+        goals = np.empty_like(positions)
+        for i in range(len(positions)):
+            candidates = self._candidates(axis, llr_peaks[i], mean_peaks[i])
+            goal = None
+            if len(candidates):
+                team = np.concatenate([[i], np.flatnonzero(neighbours[i])])
+                cost = np.linalg.norm(positions[team][:, None] - candidates[None], axis=-1)
+                agent_rows, candidate_cols = linear_sum_assignment(cost)
+                mine = candidate_cols[agent_rows == 0]
+                if len(mine):
+                    goal = candidates[mine[0]]
+            goals[i] = explore[i] if goal is None else goal
+        return goals
+
+    def _explore_goals(self, llr, positions, velocities, neighbours, axis) -> np.ndarray:
+        """(T, N, 2): where agent i expects the most reward if it stopped there, over the targets that
+        may still be anywhere in its Voronoi cell: argmax_g sum_x P(x) exp(-|x - g| / d) over the
+        cell, with P = exp(LLR) capped (1 where nothing is known, ~0 where ruled out)."""
+        p = self.params
+        pixel = axis[1] - axis[0]
+        possible = np.exp(np.minimum(llr, np.log(p.explore_cap)))
+        gx, gy = np.meshgrid(axis, axis)
+        dist = np.hypot(gx - positions[..., 0, None, None], gy - positions[..., 1, None, None])  # (T, N, H, W)
+        to_others = np.where(neighbours[..., None, None], dist[:, None], np.inf).min(axis=2)
+        mine = possible * (dist <= to_others)
+        offsets = np.arange(-(len(axis) - 1), len(axis)) * pixel
+        kernel = np.exp(-np.hypot(offsets[:, None], offsets[None, :]) / p.explore_length)
+        value = fftconvolve(mine, kernel[None, None], mode="same", axes=(-2, -1))
+        flat = value.reshape(value.shape[:2] + (-1,)).argmax(axis=-1)
+        rows, cols = np.unravel_index(flat, value.shape[-2:])
+        return np.stack([axis[cols], axis[rows]], axis=-1)
+
+    # -- control -----------------------------------------------------------------------------
+    def _desired_velocity(self, positions, velocities, goals, neighbours, obstacles) -> np.ndarray:
+        """(T, N, 2) velocities towards the goals, projected to keep the safety margins."""
+        p, phys = self.params, self.physics
+        offset = goals - positions
+        distance = np.linalg.norm(offset, axis=-1, keepdims=True)
+        speed = np.minimum(phys.max_speed, p.arrive_gain * distance / phys.dt)
+        desired = offset / np.maximum(distance, 1e-9) * speed
+        for _ in range(2):  # two passes settle the interplay of several constraints
+            desired = self._keep_margin(desired, positions, positions, neighbours, p.agent_margin)
+            if obstacles.shape[-2]:
+                all_obstacles = np.ones(positions.shape[:-1] + obstacles.shape[-2:-1], dtype=bool)
+                desired = self._keep_margin(desired, positions, obstacles, all_obstacles, p.obstacle_margin)
+        speed = np.linalg.norm(desired, axis=-1, keepdims=True)
+        return desired * np.minimum(1.0, phys.max_speed / np.maximum(speed, 1e-12))
+
+    def _keep_margin(self, desired, positions, others, mask, margin) -> np.ndarray:
+        """Bound the approach speed to each masked `other` (T, K, 2) by the margin left: n . v >= -g (d - margin) / dt."""
+        p, dt = self.params, self.physics.dt
+        delta = positions[:, :, None, :] - others[:, None, :, :]  # (T, N, K, 2)
+        dist = np.linalg.norm(delta, axis=-1)
+        normal = delta / np.maximum(dist, 1e-9)[..., None]
+        limit = -p.approach_gain * (dist - margin) / dt  # allowed n.v (negative: may approach)
+        active = mask & (dist < margin + 0.15)
+        for k in range(others.shape[1]):
+            n_k = normal[:, :, k]
+            along = np.sum(desired * n_k, axis=-1)
+            deficit = np.where(active[:, :, k], np.clip(limit[:, :, k] - along, 0.0, None), 0.0)
+            # slide around: turn part of the removed approach into a consistent sideways motion
+            tangent = np.stack([-n_k[..., 1], n_k[..., 0]], axis=-1)
+            desired = desired + deficit[..., None] * (n_k + 0.5 * tangent)
+        return desired
+
+    def _action_for(self, desired: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+        """Invert v' = (1 - damping) v + accel a dt / mass for a, then clip |a| <= 1 keeping direction."""
+        phys = self.physics
+        action = (desired - (1.0 - phys.damping) * velocities) * phys.mass / (phys.accel * phys.dt)
+        norm = np.linalg.norm(action, axis=-1, keepdims=True)
+        return action / np.maximum(norm, 1.0)
+
+
+def _flatten(observation: Observation):
+    """(..., N, ...) -> (T, N, ...) for the six arrays the controller reads."""
+    n = observation.n_agents
+    size = observation.gp_mean.shape[-1]
+    return (
+        observation.gp_mean.reshape(-1, n, size, size),
+        observation.gp_std.reshape(-1, n, size, size),
+        observation.positions.reshape(-1, n, 2),
+        observation.velocities.reshape(-1, n, 2),
+        observation.neighbours.reshape(-1, n, n),
+        observation.obstacles.reshape((-1,) + observation.obstacles.shape[-2:]),
+    )
+
+
+BASELINES = {"hover": HoverPolicy, "random": RandomPolicy, "classical": ClassicalSearchTrackPolicy}
