@@ -144,8 +144,6 @@ def _draw_arena(ax: Axes, data: FlightData) -> None:
     for i, (x, y, r) in enumerate(data.obstacles):
         ax.add_patch(Circle((x, y), r, color="0.55", alpha=0.8, label="obstacle" if i == 0 else None))
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
 
 
 def _draw_targets(ax: Axes, data: FlightData, until_s: float | None = None) -> None:
@@ -221,11 +219,18 @@ def plot_trajectories(data: FlightData, path: Path) -> Path:
         ax.plot(xyz[:, 0], xyz[:, 1], color=colours[name], lw=1.6, label=name)
         ax.scatter(*xyz[0, :2], marker="o", s=40, color=colours[name], ec="k", zorder=6)
         ax.scatter(*xyz[-1, :2], marker="X", s=70, color=colours[name], ec="k", zorder=6)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
     ax.set_title(f"Trajectories ({data.duration_s:.1f} s; o start, X end)")
     ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=120)
     return path
+
+
+def _latest(times: list[float], t_s: float) -> int:
+    """Index of the last sample at or before t_s (the first one when all are later)."""
+    return max(0, int(np.searchsorted(times, t_s, side="right")) - 1)
 
 
 def plot_fig7_strip(data: FlightData, path: Path, agent: str, snapshots: int = 4) -> Path:
@@ -234,8 +239,9 @@ def plot_fig7_strip(data: FlightData, path: Path, agent: str, snapshots: int = 4
         raise ValueError(f"the log has no GP maps for agent {agent!r} (topics /gp/{agent}/mean and /std)")
     times = np.asarray(mean_series.t_s)
     picks = np.unique(np.linspace(0, len(times) - 1, snapshots).round().astype(int))
-    fig = Figure(figsize=(11, 3.1 * len(picks)), layout="constrained")
-    axes = fig.subplots(len(picks), 3, squeeze=False)
+    fig = Figure(figsize=(10.5, 0.6 + 3.0 * len(picks)), layout="constrained")
+    # One scale for all panels, so that a position lines up across the three columns.
+    axes = fig.subplots(len(picks), 3, squeeze=False, sharex=True, sharey=True)
     colours = _agent_colours(data.agents)
     variance_max = max(float(np.max(np.square(s))) for s in std_series.values) or 1.0
     mean_max = max(float(np.max(m)) for m in mean_series.values) or 1.0
@@ -251,35 +257,32 @@ def plot_fig7_strip(data: FlightData, path: Path, agent: str, snapshots: int = 4
             top.scatter(*shown[-1, :2], s=60, color=colours[name], ec="k", zorder=6,
                         label=name, marker="o" if name != agent else "D")
         if data.links.t_s:
-            k = max(0, int(np.searchsorted(data.links.t_s, t_s, side="right")) - 1)
-            for j, (a, b) in enumerate(data.links.values[k]):
+            for j, (a, b) in enumerate(data.links.values[_latest(data.links.t_s, t_s)]):
                 top.plot([a[0], b[0]], [a[1], b[1]], color="tab:blue", lw=0.8, alpha=0.5, ls="--",
                          label="communication link" if j == 0 else None)
-        top.set_title(f"t = {t_s:.1f} s: top-down", fontsize=10)
-        extent = data.gp_extent
-        image = mean_ax.imshow(mean_series.values[index], origin="lower", extent=extent, cmap="viridis",
-                               vmin=0.0, vmax=mean_max)
-        mean_ax.set_title(f"{agent} GP mean (true targets: hollow stars)", fontsize=10)
+        top.set_ylabel(f"t = {t_s:.1f} s\ny (m)")
+        mean_image = mean_ax.imshow(mean_series.values[index], origin="lower", extent=data.gp_extent,
+                                    cmap="viridis", vmin=0.0, vmax=mean_max)
         if data.targets.t_s:
-            k = max(0, int(np.searchsorted(data.targets.t_s, t_s, side="right")) - 1)
-            truth = np.asarray(data.targets.values[k])
+            truth = np.asarray(data.targets.values[_latest(data.targets.t_s, t_s)])
             mean_ax.scatter(truth[:, 0], truth[:, 1], marker="*", s=110, facecolors="none", edgecolors="w", lw=0.9)
-        fig.colorbar(image, ax=mean_ax, shrink=0.85)
-        variance = np.square(std_series.values[int(np.searchsorted(std_series.t_s, t_s))])
-        image = var_ax.imshow(variance, origin="lower", extent=extent, cmap="viridis", vmin=0.0, vmax=variance_max)
-        var_ax.set_title(f"{agent} GP variance", fontsize=10)
-        fig.colorbar(image, ax=var_ax, shrink=0.85)
+        variance = np.square(std_series.values[_latest(std_series.t_s, t_s)])
+        var_image = var_ax.imshow(variance, origin="lower", extent=data.gp_extent, cmap="viridis",
+                                  vmin=0.0, vmax=variance_max)
         for ax in (mean_ax, var_ax):
-            ax.set_xlim(top.get_xlim())  # the three columns at one scale, so positions line up across them
-            ax.set_ylim(top.get_ylim())
-            ax.set_aspect("equal")
             for x, y, r in data.obstacles:
                 ax.add_patch(Circle((x, y), r, fill=False, ec="w", lw=0.8, alpha=0.7))
             ax.scatter(*_positions_at(data, agent, np.array([t_s]))[0, :2], marker="D", s=30, color="w", ec="k")
-            ax.set_xlabel("x (m)")
+    for ax in axes[-1]:
+        ax.set_xlabel("x (m)")
+    axes[0][0].set_title("top-down view", fontsize=10)
+    axes[0][1].set_title(f"{agent} GP mean (hollow stars: true targets)", fontsize=10)
+    axes[0][2].set_title(f"{agent} GP variance", fontsize=10)
+    fig.colorbar(mean_image, ax=axes[:, 1], shrink=0.6, label="mean")
+    fig.colorbar(var_image, ax=axes[:, 2], shrink=0.6, label="variance")
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 8), fontsize=8, frameon=False)
-    fig.suptitle(f"Belief over time (paper Fig. 7 layout): {agent}'s GP mean and variance")
+    fig.suptitle(f"Belief over time (the paper's Fig. 7 layout): {agent}'s GP mean and variance")
     fig.savefig(path, dpi=100)
     return path
 
