@@ -443,6 +443,8 @@ class MavlinkLink:
     def close(self) -> None:
         self._stop_event.set()
         self._jobs.put(None)
+        with self._ack_cond:  # wake a command waiting for its ACK
+            self._ack_cond.notify_all()
         for thread in self._threads:
             if thread is not threading.current_thread():
                 thread.join(timeout=2.0)

@@ -44,14 +44,17 @@ def test_command_serves_signed_vehicles(tmp_path):
         process.wait(timeout=10)
 
 
-def test_command_refuses_bad_options(tmp_path):
-    bad = tmp_path / "one.key"
+def test_command_refuses_bad_options(tmp_path, capsys):
+    from cfswarm.deploy.cli import build_parser
+
+    bad = tmp_path / "two.key"
     bad.write_text("00" * 32 + "\n" + "11" * 32 + "\n")
     for args, message in (
         (["--count", "3", "--base-port", "0", "--signing-key-file", str(bad)], "holds 2 keys for 3 vehicles"),
         (["--count", "1", "--host", "192.0.2.1"], "loopback only"),
         (["--count", "1", "--faults", "uplink_loss=2"], "probability"),
+        (["--count", "1", "--signing-key-file", str(tmp_path / "missing.key")], "cannot read signing key file"),
     ):
-        result = subprocess.run([sys.executable, "-m", "cfswarm", "mavlink-emulator", *args, "--duration", "0.1"],
-                                capture_output=True, text=True, timeout=60)
-        assert result.returncode == 2 and message in result.stderr, result.stderr
+        parsed = build_parser().parse_args(["mavlink-emulator", *args, "--duration", "0.1"])
+        assert parsed.run(parsed) == 2
+        assert message in capsys.readouterr().err
