@@ -136,7 +136,13 @@ if __name__ == "__main__":
 
 def _has_socket(pid: int) -> bool:
     fds = f"/proc/{pid}/fd"
-    return any(os.readlink(os.path.join(fds, fd)).startswith("socket:") for fd in os.listdir(fds))
+    for fd in os.listdir(fds):
+        try:
+            if os.readlink(os.path.join(fds, fd)).startswith("socket:"):
+                return True
+        except FileNotFoundError:  # closed since the listing
+            continue
+    return False
 
 
 def test_a_client_stuck_in_connect_dies_with_its_parent(tmp_path):
