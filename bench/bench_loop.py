@@ -4,8 +4,9 @@ For N virtual Crazyflies (real cflib over udp://, NatNet emulator read by the re
 client), one short mission is flown with the recorder off and one with it on, and for every streaming
 tick of the mission the latency is taken from the mocap frame's receipt (stamped in the mocap worker
 when libmotioncapture returned it) to the moment the tick's last setpoint datagram was handed to its
-link (the tick's streaming stage returned). Ticks with a policy step are reported apart as well, since
-they carry the sensor, GP, policy and command stages.
+link (the tick's streaming stage returned). The policy side (sensor, GP nodes, observation, policy) runs
+on a worker: its time from a step's start tick to its apply tick is reported apart, with how many of
+the mission's steps ran (a step that overruns its period delays the next).
 
 Replay speed: the recorded 3-agent flight is replayed with --verify's comparisons, log seconds per wall
 second (reading the log included, start-up excluded).
@@ -50,14 +51,15 @@ def swarm_config(agents: int, mission_s: float):
 
 
 def fly_once(cfg, record: bool, log_path: Path | None, toc_cache: Path) -> dict:
-    stream_ms, step_ms = [], []
+    stream_ms, plan_ms = [], []
 
     def measure(output) -> None:
-        # Called right after the tick's streaming stage; only ticks that consumed a frame have a receipt time.
+        # Called right after the tick's streaming stage. A tick's t_ns is its frame's receipt time.
         done_ns = time.monotonic_ns()
-        if output.tracks and any(s.kind is SetpointKind.VELOCITY for s in output.setpoints):
-            latency = (done_ns - output.t_ns) / 1e6
-            (step_ms if output.policy_step is not None else stream_ms).append(latency)
+        if any(s.kind is SetpointKind.VELOCITY for s in output.setpoints):
+            stream_ms.append((done_ns - output.t_ns) / 1e6)
+        if output.policy_step is not None:
+            plan_ms.append((output.t_ns - output.policy_step.started_ns) / 1e6)
 
     with VirtualLab(cfg) as lab:
         source = mocap_source(lab.cfg)
@@ -69,10 +71,10 @@ def fly_once(cfg, record: bool, log_path: Path | None, toc_cache: Path) -> dict:
             source.close()
     if not summary.preflight.passed:
         raise RuntimeError(f"preflight failed: {summary.preflight.failures()}")
-    everything = stream_ms + step_ms
-    return {"p50": np.percentile(everything, 50), "p99": np.percentile(everything, 99),
-            "step_p50": np.percentile(step_ms, 50), "step_p99": np.percentile(step_ms, 99),
-            "ticks": len(everything), "dropped": 0 if summary.recorder_stats is None else summary.recorder_stats.dropped}
+    return {"p50": np.percentile(stream_ms, 50), "p99": np.percentile(stream_ms, 99),
+            "plan_p50": np.percentile(plan_ms, 50), "plan_p99": np.percentile(plan_ms, 99),
+            "ticks": len(stream_ms), "steps": f"{summary.policy_steps}/{cfg.policy_steps}",
+            "dropped": 0 if summary.recorder_stats is None else summary.recorder_stats.dropped}
 
 
 def main() -> None:
@@ -85,7 +87,8 @@ def main() -> None:
         toc_cache = folder / "toc"
         print("loop latency, mocap frame receipt -> last setpoint handed to its link, streaming ticks of the "
               "mission (ms)")
-        print(f"{'agents':>6} {'recorder':>8} {'p50':>7} {'p99':>7} {'step p50':>9} {'step p99':>9} {'ticks':>6}")
+        print(f"{'agents':>6} {'recorder':>8} {'p50':>7} {'p99':>7} {'ticks':>6} | policy step start->apply "
+              f"{'p50':>7} {'p99':>7} {'steps run':>9}")
         logs = {}
         for agents in args.agents:
             cfg = swarm_config(agents, args.mission_s)
@@ -93,8 +96,8 @@ def main() -> None:
             for record in (False, True):
                 logs[agents] = folder / f"loop_{agents}.mcap"
                 r = results[record] = fly_once(cfg, record, logs[agents] if record else None, toc_cache)
-                print(f"{agents:>6} {'on' if record else 'off':>8} {r['p50']:7.2f} {r['p99']:7.2f} "
-                      f"{r['step_p50']:9.2f} {r['step_p99']:9.2f} {r['ticks']:>6}"
+                print(f"{agents:>6} {'on' if record else 'off':>8} {r['p50']:7.2f} {r['p99']:7.2f} {r['ticks']:>6} | "
+                      f"{'':>24} {r['plan_p50']:7.1f} {r['plan_p99']:7.1f} {r['steps']:>9}"
                       + (f"  ({r['dropped']} messages dropped)" if record and r["dropped"] else ""))
             print(f"{agents:>6} {'on/off':>8} {results[True]['p50'] / results[False]['p50']:7.2f} "
                   f"{results[True]['p99'] / results[False]['p99']:7.2f}  (goal < 1.1)")

@@ -1,7 +1,8 @@
 """The recorder stage: what one tick writes to the flight log, on the topics of deploy/recording/topics.py.
 
 Replay's inputs: `/mocap/frame` (each frame the tick consumed), `/tracker` (one per tick: its log time is
-the tick's clock, frame or not), `/telemetry` (a vehicle's telemetry whenever it changed), and operator
+the tick's clock, frame or not), `/telemetry` (a vehicle's status whenever it changed,
+with its telemetry; at least every 100 ms), and operator
 requests on `/events` (source "operator"). The pipeline's outputs that replay checks: `/gp/state`,
 `/action`, `/setpoint`. For people and Foxglove: `/sensor`, `/consensus/messages`,
 `/observation/inputs`, GP maps, `/tf`, `/poses`, `/scene` and events. The configuration's
@@ -23,6 +24,7 @@ if TYPE_CHECKING:
     from cfswarm.deploy.station.loop import Station, TickOutput
 
 OPERATOR_SOURCE = "operator"
+TELEMETRY_PERIOD_NS = 100_000_000
 
 
 def _vec(values) -> list | None:
@@ -56,7 +58,8 @@ class StationRecorder:
         self.recorder = recorder
         self.cfg = cfg
         self.names = [v.name for v in cfg.vehicles]
-        self._last_telemetry: list = [None] * len(self.names)
+        self._last_status: list = [None] * len(self.names)
+        self._next_telemetry_ns = [0] * len(self.names)
         ws = cfg.workspace
         self.placement = topics.MapPlacement(ws.centre_m, ws.half_size_m, 0.0)
         self._next_pose_ns = 0
@@ -82,10 +85,13 @@ class StationRecorder:
                    "velocity": _vec(track.velocity), "outliers": track.rejected, "mode": station.modes[i].value,
                    "verdict": output.verdicts[i].value}
             for i, (name, track) in enumerate(output.tracks.items())}})
-        for i, telemetry in enumerate(inputs.telemetry):
-            if telemetry != self._last_telemetry[i]:
-                self._last_telemetry[i] = telemetry
-                self.write(topics.TELEMETRY, t, topics.telemetry_message(t, self.names[i], telemetry))
+        for i, (status, telemetry) in enumerate(zip(inputs.vehicles, inputs.telemetry)):
+            # Replay needs every change of the status; plots are served by at most 10 Hz of the rest.
+            if status != self._last_status[i] or t >= self._next_telemetry_ns[i]:
+                self._last_status[i] = status
+                self._next_telemetry_ns[i] = t + TELEMETRY_PERIOD_NS
+                self.write(topics.TELEMETRY, t, {**topics.telemetry_message(t, self.names[i], telemetry),
+                                                 "status": status.to_dict()})
         for text in output.events:
             self.event(t, text, "station", topics.EventLevel.WARNING if "->" not in text else topics.EventLevel.INFO)
         if output.policy_step is not None:
@@ -104,7 +110,7 @@ class StationRecorder:
         cfg, names, k = self.cfg, self.names, step.step
         readings, beliefs, graph = step.readings, step.beliefs, step.graph
         measured = np.flatnonzero(readings.measured)
-        self.write(topics.GP_STATE, t, {"t_ns": t, "step": k,
+        self.write(topics.GP_STATE, t, {"t_ns": t, "step": k, "started_t_ns": step.started_ns,
                                         "agents": {names[i]: gp_state_dict(beliefs, i) for i in range(len(names))}})
         self.write(topics.ACTION, t, {"t_ns": t, "step": k, "agents": {
             names[i]: step.actions[i].tolist() for i in measured}})

@@ -8,8 +8,7 @@ frame's receipt time when a frame arrived, else the time the loop stopped waitin
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from enum import Enum
 
 from cfswarm.deploy.radio.base import Telemetry
@@ -23,24 +22,35 @@ class Operator(str, Enum):
 
 
 @dataclass(frozen=True)
+class VehicleStatus:
+    """What the loop decides on about one vehicle's link and health, taken when the tick's inputs are read.
+
+    Whether the link is up is decided here, against the wall clock (connected, and heard from within
+    the link timeout), so that the pipeline itself never reads a clock and a replay sees the same.
+    """
+
+    link_up: bool
+    battery_v: float | None = None
+    locked: bool = False
+
+    @classmethod
+    def capture(cls, telemetry: Telemetry, now_ns: int, link_timeout_s: float) -> "VehicleStatus":
+        fresh = telemetry.t_ns != 0 and now_ns - telemetry.t_ns <= link_timeout_s * 1e9
+        return cls(telemetry.connected and fresh, telemetry.battery_v, bool(telemetry.locked))
+
+    def to_dict(self) -> dict:
+        return {"link_up": self.link_up, "battery_v": self.battery_v, "locked": self.locked}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "VehicleStatus":
+        return cls(bool(data["link_up"]), data.get("battery_v"), bool(data.get("locked", False)))
+
+
+@dataclass(frozen=True)
 class TickInput:
     t_ns: int
     frame: MocapFrame | None
-    telemetry: tuple[Telemetry, ...]  # per vehicle, in the configuration's order
+    vehicles: tuple[VehicleStatus, ...]  # per vehicle, in the configuration's order
     operator: Operator = Operator.NONE
-
-
-def telemetry_age_s(telemetry: Telemetry, now_ns: int) -> float:
-    """How long ago the vehicle last reported (inf: never)."""
-    return math.inf if telemetry.t_ns == 0 else max(0, now_ns - telemetry.t_ns) / 1e9
-
-
-_TUPLE_FIELDS = {"position", "velocity"}
-_TELEMETRY_FIELDS = {f.name for f in fields(Telemetry)}
-
-
-def telemetry_from_dict(data: dict) -> Telemetry:
-    """The inverse of dataclasses.asdict for a recorded Telemetry (fields a newer writer added are ignored)."""
-    values = {k: (tuple(v) if k in _TUPLE_FIELDS and v is not None else v)
-              for k, v in data.items() if k in _TELEMETRY_FIELDS}
-    return Telemetry(**values)
+    # The full telemetry, for the log and the live view only: the pipeline reads `vehicles`.
+    telemetry: tuple[Telemetry, ...] = ()

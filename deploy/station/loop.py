@@ -14,20 +14,20 @@ from typing import Sequence
 
 import numpy as np
 
-from cfswarm.consensus.grid import MapGrid
 from cfswarm.deploy.config import FlightConfig
 from cfswarm.deploy.pose_forwarding import PoseForwarder
 from cfswarm.deploy.radio.base import VehicleLink
-from cfswarm.deploy.station.belief import Beliefs, CommGraph, ConsensusNodes, build_graph
+from cfswarm.deploy.station.belief import Beliefs, CommGraph
 from cfswarm.deploy.station.command import VelocityCommand, map_actions
-from cfswarm.deploy.station.inputs import TickInput, telemetry_age_s
+from cfswarm.deploy.station.inputs import TickInput, VehicleStatus
 from cfswarm.deploy.station.phases import AgentMode, FlightSchedule, Manoeuvre, ModeChange, ModeSupervisor, Phase
 from cfswarm.deploy.station.safety import AgentHealthInput, SafeSetpoints, Verdict, assess_health, filter_velocities
-from cfswarm.deploy.station.sensing import SensorReadings, VirtualSensing
+from cfswarm.deploy.station.planner import LivePlanner, Plan, PolicyPipeline, ReplayPlanner, StepInputs, StepTiming
+from cfswarm.deploy.station.sensing import SensorReadings
 from cfswarm.deploy.station.streaming import Setpoint, SetpointKind, SetpointStreamer
 from cfswarm.mocap.tracker import AgentTrack, Tracker
 from cfswarm.policy.interface import Policy
-from cfswarm.policy.observation import Observation, ObservationSpec, build_observation
+from cfswarm.policy.observation import Observation, ObservationSpec
 
 KEEP_ALIVE_PERIOD_NS = 250_000_000  # the firmware's e-stop watchdog fires after 1000 ms without one
 
@@ -53,12 +53,14 @@ class PolicyStep:
     """The policy-side outputs of one mission step."""
 
     step: int
+    started_ns: int  # the tick the step started on (it is applied on the tick that outputs it)
     readings: SensorReadings
     graph: CommGraph
     beliefs: Beliefs
     observation: Observation
     actions: np.ndarray  # (N, 2) raw policy output, policy frame
     command: VelocityCommand
+    error: str | None = None  # the policy raised this step: every agent hovered
 
 
 @dataclass(frozen=True)
@@ -99,22 +101,18 @@ class Station:
     """One flight's pipeline. `links` is None in a replay (nothing is sent)."""
 
     def __init__(self, cfg: FlightConfig, policy: Policy, seeds: Seeds, spec: ObservationSpec,
-                 links: Sequence[VehicleLink] | None = None, recorder=None):
+                 links: Sequence[VehicleLink] | None = None, recorder=None,
+                 step_timings: dict[int, StepTiming] | None = None):
+        """`links` None: a replay (nothing is sent; policy steps run inline on the recorded `step_timings`)."""
         self.cfg = cfg
         self.names = [v.name for v in cfg.vehicles]
         n = len(self.names)
-        self.policy = policy
-        self.policy.reset(seeds.policy)
+        policy.reset(seeds.policy)
         self.seeds = seeds
-        self.spec = spec
         self.tracker = Tracker({v.name: v.rigid_body for v in cfg.vehicles})
-        self.sensing = VirtualSensing(cfg, seeds.sensor)
-        self.consensus = ConsensusNodes(n, cfg.mission.sigma_n ** 2, MapGrid(spec.image_size, spec.image_size),
-                                        cfg.mission.consensus_rounds)
+        pipeline = PolicyPipeline(cfg, policy, spec, seeds.sensor)
+        self.planner = LivePlanner(pipeline) if links is not None else ReplayPlanner(pipeline, step_timings or {})
         self.supervisor = ModeSupervisor(n, round((cfg.mission.land_duration_s + 0.5) * 1e9))
-        self.obstacles = np.array([cfg.workspace.to_policy(o.position_m) for o in cfg.mission.obstacles],
-                                  dtype=np.float64).reshape(-1, 2)
-        self.d_comm = cfg.mission.d_comm_m / cfg.workspace.half_size_m
         self.links = list(links) if links is not None else None
         self.streamer = SetpointStreamer(self.links) if self.links is not None else None
         self.pose_forwarder = (PoseForwarder(dict(zip(self.names, self.links)), self.tracker)
@@ -125,26 +123,19 @@ class Station:
 
     # ---------------------------------------------------------------------------------------------
     def tick(self, inputs: TickInput) -> TickOutput:
-        """tracker -> pose forwarding -> health -> [sensor -> graph -> consensus -> observation -> policy
-        -> command] on policy steps -> safety filter -> setpoint streaming -> recorder."""
+        """tracker -> pose forwarding -> health and modes -> on policy steps: [sensor -> graph -> consensus
+        -> observation -> policy] (planner.py) -> command mapping -> safety filter -> streaming -> recorder."""
         t = inputs.t_ns
         tracks, updated = self.track(inputs)
         self.forward_poses(updated)
-        events: list[str] = []
         verdicts, changes, phase = self.supervise(inputs, tracks)
-        events += [f"{self.names[c.agent]}: {c.old.value} -> {c.new.value} ({c.reason})" for c in changes]
-        step = None
+        events = [f"{self.names[c.agent]}: {c.old.value} -> {c.new.value} ({c.reason})" for c in changes]
         if self.step_due(t, phase):
-            readings = self.sense(tracks)
-            graph = build_graph(readings.positions, readings.measured, self.d_comm)
-            beliefs = self.consensus.step(readings, graph, t)
-            observation = build_observation(beliefs.mean, beliefs.std, readings.positions,
-                                            self.state.policy_velocity, graph.adjacency, self.obstacles, self.spec)
-            actions = np.asarray(self.policy.act(observation), dtype=np.float64)
-            command = self.command(actions, readings.measured)
-            step = PolicyStep(readings.step, readings, graph, beliefs, observation, actions, command)
-            events += [f"{self.names[i]}: non-finite action {actions[i].tolist()}: hovering"
-                       for i in np.flatnonzero(command.invalid_action & readings.measured)]
+            events += self.late_step_events(t)
+            self.planner.start(self.step_inputs(t, tracks))
+        finished = self.planner.due(t)
+        step = self.command(*finished) if finished is not None else None
+        events += self.step_events(step)
         safe, setpoints, keep_alive = self.safety_filter(t, tracks, changes)
         events += self.stream(setpoints, keep_alive, inputs)
         output = TickOutput(t, phase, tracks, verdicts, tuple(changes), step, safe, setpoints, keep_alive,
@@ -152,6 +143,9 @@ class Station:
         if self.recorder is not None:
             self.recorder.record(inputs, output, self)
         return output
+
+    def close(self) -> None:
+        self.planner.close()
 
     @property
     def done(self) -> bool:
@@ -179,8 +173,8 @@ class Station:
             self.state.schedule = FlightSchedule.from_config(self.cfg, t)
             self.state.next_stream_ns = t
             self.state.next_keep_alive_ns = t
-        verdicts = tuple(assess_health(self._health_input(tracks[name], telemetry, t), self.cfg.safety)
-                         for name, telemetry in zip(self.names, inputs.telemetry))
+        verdicts = tuple(assess_health(self._health_input(tracks[name], status), self.cfg.safety)
+                         for name, status in zip(self.names, inputs.vehicles))
         phase = self.state.schedule.phase(t)
         changes = self.supervisor.update(t, phase, verdicts, inputs.operator)
         for change in changes:
@@ -190,31 +184,47 @@ class Station:
         return verdicts, changes, phase
 
     @staticmethod
-    def _health_input(track: AgentTrack, telemetry, t_ns: int) -> AgentHealthInput:
+    def _health_input(track: AgentTrack, status: VehicleStatus) -> AgentHealthInput:
         age = float("inf") if track.age_ms is None else track.age_ms / 1e3
-        return AgentHealthInput(age, track.position, telemetry.connected, telemetry_age_s(telemetry, t_ns),
-                                telemetry.battery_v, bool(telemetry.locked))
+        return AgentHealthInput(age, track.position, status.link_up, status.battery_v, status.locked)
 
     def step_due(self, t_ns: int, phase: Phase) -> bool:
         schedule = self.state.schedule
         return (phase is Phase.MISSION and self.state.next_step < schedule.steps
                 and t_ns >= schedule.step_time_ns(self.state.next_step)
-                and AgentMode.MISSION in self.supervisor.modes)
+                and AgentMode.MISSION in self.supervisor.modes and self.planner.may_start(self.state.next_step, t_ns))
 
-    def sense(self, tracks: dict[str, AgentTrack]) -> SensorReadings:
-        """The virtual sensor at each mission agent's position (policy frame)."""
+    def step_inputs(self, t_ns: int, tracks: dict[str, AgentTrack]) -> StepInputs:
+        """Each mission agent's position in the policy frame, and its MPE velocity, for the next step."""
         step = self.state.next_step
         self.state.next_step += 1
         measured = np.array([mode is AgentMode.MISSION for mode in self.supervisor.modes])
         positions = np.array([self.cfg.workspace.to_policy(tracks[n].position[:2]) if tracks[n].position else (0.0, 0.0)
                               for n in self.names], dtype=np.float64)
-        return self.sensing.measure(step, positions, measured)
+        return StepInputs(step, t_ns, positions, measured, self.state.policy_velocity.copy())
 
-    def command(self, actions: np.ndarray, in_mission: np.ndarray) -> VelocityCommand:
-        command = map_actions(actions, self.state.policy_velocity, self.cfg.workspace)
+    def command(self, started_ns: int, plan: Plan) -> PolicyStep:
+        """Command mapping for the agents still in the mission when the step is applied."""
+        in_mission = np.array([mode is AgentMode.MISSION for mode in self.supervisor.modes]) & plan.readings.measured
+        command = map_actions(plan.actions, self.state.policy_velocity, self.cfg.workspace)
         self.state.policy_velocity = np.where(in_mission[:, None], command.policy_velocity, 0.0)
         self.state.lab_velocity = np.where(in_mission[:, None], command.lab_velocity, 0.0)
-        return command
+        return PolicyStep(plan.step, started_ns, plan.readings, plan.graph, plan.beliefs, plan.observation,
+                          plan.actions, command, plan.error)
+
+    def late_step_events(self, t_ns: int) -> list[str]:
+        late_ms = (t_ns - self.state.schedule.step_time_ns(self.state.next_step)) / 1e6
+        if late_ms <= self.state.schedule.step_ns / 2e6:
+            return []
+        return [f"policy step {self.state.next_step} starts {late_ms:.0f} ms late: the previous step overran"]
+
+    def step_events(self, step: PolicyStep | None) -> list[str]:
+        if step is None:
+            return []
+        if step.error is not None:
+            return [f"policy step {step.step} failed ({step.error}): every agent hovers"]
+        invalid = step.command.invalid_action & step.readings.measured
+        return [f"{self.names[i]}: non-finite action {step.actions[i].tolist()}: hovering" for i in np.flatnonzero(invalid)]
 
     def safety_filter(self, t_ns: int, tracks: dict[str, AgentTrack], changes: Sequence[ModeChange]):
         """Manoeuvres of this tick's mode changes now; velocity setpoints for mission agents at the stream rate."""
@@ -256,6 +266,6 @@ class Station:
     def stream(self, setpoints: Sequence[Setpoint], keep_alive: bool, inputs: TickInput) -> list[str]:
         if self.streamer is None:
             return []
-        reachable = [t.connected and mode is not AgentMode.DROPPED
-                     for t, mode in zip(inputs.telemetry, self.supervisor.modes)]
+        reachable = [status.link_up and mode is not AgentMode.DROPPED
+                     for status, mode in zip(inputs.vehicles, self.supervisor.modes)]
         return self.streamer.send(setpoints, keep_alive, reachable)

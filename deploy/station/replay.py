@@ -1,7 +1,7 @@
 """Replay: feed a flight log's recorded inputs through the same Station and compare what comes out.
 
 The inputs are the tick clock (`/tracker`, one per tick), the frames the ticks consumed (`/mocap/frame`),
-the vehicles' telemetry (`/telemetry`, written when it changed) and the operator's requests (`/events`
+the vehicles' status (`/telemetry`, written whenever it changed) and the operator's requests (`/events`
 from "operator"); the configuration and seeds come from the log's run metadata. The outputs compared
 are the GP states, the actions and the setpoints, in their logged JSON form (floats by repr, so equal
 means bit-identical). The first difference is reported by topic, time, step, agent and field.
@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from cfswarm.deploy.config import ConfigError, parse_config
-from cfswarm.deploy.radio.base import Telemetry
 from cfswarm.deploy.recording import topics
 from cfswarm.deploy.recording.reader import FlightLog, FlightLogError, decode_json
 from cfswarm.deploy.recording.recorder import encode_json
 from cfswarm.deploy.station.flight_log import OPERATOR_SOURCE, gp_state_dict, setpoint_dict
-from cfswarm.deploy.station.inputs import Operator, TickInput, telemetry_from_dict
+from cfswarm.deploy.station.inputs import Operator, TickInput, VehicleStatus
 from cfswarm.deploy.station.loop import Seeds, Station, TickOutput
+from cfswarm.deploy.station.planner import StepTiming
 from cfswarm.deploy.station.runner import make_policy
 from cfswarm.mocap.frame import frame_from_dict
 
@@ -117,13 +117,25 @@ def _outputs(station: Station, output: TickOutput) -> dict[str, dict]:
     produced: dict[str, dict] = {}
     step = output.policy_step
     if step is not None:
-        produced[topics.GP_STATE] = {"step": step.step, "agents": {
+        produced[topics.GP_STATE] = {"step": step.step, "started_t_ns": step.started_ns, "agents": {
             names[i]: gp_state_dict(step.beliefs, i) for i in range(len(names))}}
         produced[topics.ACTION] = {"step": step.step, "agents": {
             names[i]: step.actions[i].tolist() for i in range(len(names)) if step.readings.measured[i]}}
     if output.setpoints:
         produced[topics.SETPOINT] = {"agents": {names[s.agent]: setpoint_dict(s) for s in output.setpoints}}
     return {topic: _plain({"t_ns": t, **message}) for topic, message in produced.items()}
+
+
+def _step_timings(path: Path, by_time) -> dict[int, StepTiming]:
+    """When each policy step started and was applied in the flight (replay starts and applies it then)."""
+    timings = {}
+    for t, messages in by_time.items():
+        for state in messages.get(topics.GP_STATE, ()):
+            if "started_t_ns" not in state:
+                raise ReplayError(f"{path}: its {topics.GP_STATE} messages do not say when each step started "
+                                  f"(a log of an older cfswarm); it cannot be replayed by this version")
+            timings[int(state["step"])] = StepTiming(int(state["started_t_ns"]), t)
+    return timings
 
 
 def _load(path: Path):
@@ -150,24 +162,24 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
     log, cfg, seeds = _load(path)
     report = ReplayReport(path)
     policy, spec = make_policy(cfg, seeds.policy)
-    station = Station(cfg, policy, seeds, spec)
     started = time.perf_counter()  # replay speed: reading the log and running the ticks
     with log:
         by_time: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))
         try:
-            for message in log.messages(INPUT_TOPICS + (CHECKED_TOPICS if verify else ())):
+            for message in log.messages(INPUT_TOPICS + CHECKED_TOPICS):
                 by_time[message.log_time_ns][message.topic].append(message.data)
         except FlightLogError as error:
             raise ReplayError(str(error)) from None
+    station = Station(cfg, policy, seeds, spec, step_timings=_step_timings(path, by_time))
     names = station.names
-    telemetry = [Telemetry(t_ns=0, connected=False) for _ in names]
+    vehicles = [VehicleStatus(link_up=False) for _ in names]
     operator = Operator.NONE
     first = None
     last_t = max(by_time, default=None)
     for t in sorted(by_time):
         messages = by_time[t]
         for item in messages.get(topics.TELEMETRY, ()):
-            telemetry[names.index(item["agent"])] = telemetry_from_dict(item["telemetry"])
+            vehicles[names.index(item["agent"])] = VehicleStatus.from_dict(item["status"])
         for event in messages.get(topics.EVENTS, ()):
             if event.name == OPERATOR_SOURCE:
                 operator = Operator(event.message)
@@ -176,7 +188,7 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
         first = t if first is None else first
         frames = messages.get(topics.MOCAP_FRAME, ())
         frame = frame_from_dict(frames[0]) if frames else None
-        output = station.tick(TickInput(t, frame, tuple(telemetry), operator))
+        output = station.tick(TickInput(t, frame, tuple(vehicles), operator))
         report.ticks += 1
         report.steps += output.policy_step is not None
         if not verify:

@@ -19,7 +19,7 @@ from typing import Callable
 
 from cfswarm.deploy.config import FlightConfig, config_to_dict
 from cfswarm.deploy.radio.base import LinkError
-from cfswarm.deploy.station.inputs import Operator, TickInput
+from cfswarm.deploy.station.inputs import Operator, TickInput, VehicleStatus
 from cfswarm.deploy.station.loop import Seeds, Station, TickOutput
 from cfswarm.deploy.station.phases import PreflightReport, preflight_checks
 from cfswarm.mocap.tracker import Tracker
@@ -160,7 +160,10 @@ def run_loop(station: Station, links, mocap, view=None, signals: OperatorSignals
     while not station.done:
         frame = mocap.wait(FRAME_WAIT_S)
         t_ns = frame.t_ns if frame is not None else time.monotonic_ns()
-        inputs = TickInput(t_ns, frame, tuple(link.telemetry() for link in links), signals.request)
+        telemetry = tuple(link.telemetry() for link in links)
+        now_ns = time.monotonic_ns()
+        vehicles = tuple(VehicleStatus.capture(t, now_ns, station.cfg.safety.link_timeout_s) for t in telemetry)
+        inputs = TickInput(t_ns, frame, vehicles, signals.request, telemetry)
         output = station.tick(inputs)
         ticks += 1
         if on_tick is not None:
@@ -172,6 +175,16 @@ def run_loop(station: Station, links, mocap, view=None, signals: OperatorSignals
         if t_ns > end_by:
             break
     return ticks
+
+
+def land_airborne(station: Station, links) -> None:
+    """The loop itself failed: send every airborne vehicle a landing, best effort, before the error propagates."""
+    for link, mode in zip(links, station.modes):
+        if mode.airborne:
+            try:
+                link.land(station.cfg.mission.land_duration_s)
+            except Exception:  # noqa: BLE001 - the others must still get theirs
+                pass
 
 
 def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None, *, config_text: str | None = None,
@@ -204,8 +217,13 @@ def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None
             recorder = stack.enter_context(Recorder(log_path, run))
             station_recorder = StationRecorder(recorder, cfg)
         station = Station(cfg, policy, seeds, spec, links, station_recorder)
+        stack.callback(station.close)
         with OperatorSignals() as signals, StatusView(cfg, enabled=show_view) as view:
-            summary.ticks = run_loop(station, links, mocap, view, signals, on_tick)
+            try:
+                summary.ticks = run_loop(station, links, mocap, view, signals, on_tick)
+            except BaseException:
+                land_airborne(station, links)
+                raise
         summary.policy_steps = station.state.next_step
         summary.final_modes = {name: mode.value for name, mode in zip(station.names, station.modes)}
         summary.events = view.events

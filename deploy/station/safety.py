@@ -45,15 +45,14 @@ class AgentHealthInput:
 
     mocap_age_s: float  # inf when never seen
     position: tuple[float, float, float] | None
-    link_connected: bool
-    telemetry_age_s: float  # inf when nothing was ever received
+    link_up: bool  # connected and heard from within the link timeout (inputs.VehicleStatus)
     battery_v: float | None
     locked: bool
 
 
 def assess_health(agent: AgentHealthInput, safety: SafetyConfig) -> Verdict:
     """The first reason, in order of severity for the swarm, why this agent cannot continue."""
-    if not agent.link_connected or agent.telemetry_age_s > safety.link_timeout_s:
+    if not agent.link_up:
         return Verdict.LINK_LOST
     if agent.locked:
         return Verdict.LOCKED

@@ -1,0 +1,135 @@
+"""The policy side of a tick: virtual sensor -> communication graph -> consensus nodes -> observation ->
+shared policy, for one policy step, and the planners that decide on which ticks a step starts and ends.
+
+With 10-30 agents a step takes a large part of a second; done on the loop thread it would starve the
+setpoint stream and the pose forwarding (a Crazyflie levels off after 500 ms without a setpoint). So in
+flight (`LivePlanner`) a step starts on the first tick at or after its time (once the previous one is
+applied), runs on a worker while the loop keeps streaming the held command, and is applied on the first
+tick after it finished. A step that overruns its period delays the next; the mission still ends on time.
+The log records each step's start and apply ticks, and a replay (`ReplayPlanner`) plans inline and
+starts and applies every step on exactly those ticks, so it reproduces the flight bit for bit.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from cfswarm.consensus.grid import MapGrid
+from cfswarm.deploy.config import FlightConfig
+from cfswarm.deploy.station.belief import Beliefs, CommGraph, ConsensusNodes, build_graph
+from cfswarm.deploy.station.sensing import SensorReadings, VirtualSensing
+from cfswarm.policy.interface import Policy
+from cfswarm.policy.observation import Observation, ObservationSpec, build_observation
+
+
+@dataclass(frozen=True)
+class StepInputs:
+    """What a policy step reads, taken on the tick it starts."""
+
+    step: int
+    t_ns: int
+    positions: np.ndarray  # (N, 2) policy frame
+    measured: np.ndarray  # (N,) bool: the agents flying the mission
+    velocities: np.ndarray  # (N, 2) MPE velocities, policy frame
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The outputs of one policy step's stages."""
+
+    step: int
+    readings: SensorReadings
+    graph: CommGraph
+    beliefs: Beliefs
+    observation: Observation
+    actions: np.ndarray  # (N, 2) the policy's raw output, policy frame
+    error: str | None = None  # the policy raised: every agent hovers this step
+
+
+class PolicyPipeline:
+    """Sensor, graph, one GP node per agent, observation and policy; `plan` runs them in that order."""
+
+    def __init__(self, cfg: FlightConfig, policy: Policy, spec: ObservationSpec, sensor_seed: int):
+        n = len(cfg.vehicles)
+        self.sensing = VirtualSensing(cfg, sensor_seed)
+        self.consensus = ConsensusNodes(n, cfg.mission.sigma_n ** 2, MapGrid(spec.image_size, spec.image_size),
+                                        cfg.mission.consensus_rounds)
+        self.policy = policy
+        self.spec = spec
+        self.d_comm = cfg.mission.d_comm_m / cfg.workspace.half_size_m
+        self.obstacles = np.array([cfg.workspace.to_policy(o.position_m) for o in cfg.mission.obstacles],
+                                  dtype=np.float64).reshape(-1, 2)
+
+    def plan(self, inputs: StepInputs) -> Plan:
+        readings = self.sensing.measure(inputs.step, inputs.positions, inputs.measured)
+        graph = build_graph(readings.positions, readings.measured, self.d_comm)
+        beliefs = self.consensus.step(readings, graph, inputs.t_ns)
+        observation = build_observation(beliefs.mean, beliefs.std, readings.positions, inputs.velocities,
+                                        graph.adjacency, self.obstacles, self.spec)
+        try:
+            actions = np.asarray(self.policy.act(observation), dtype=np.float64).reshape(len(inputs.measured), 2)
+            error = None
+        except Exception as exc:  # noqa: BLE001 - a broken policy must not crash a flight: hover instead
+            actions, error = np.full((len(inputs.measured), 2), np.nan), f"{type(exc).__name__}: {exc}"
+        return Plan(inputs.step, readings, graph, beliefs, observation, actions, error)
+
+
+class LivePlanner:
+    """One step at a time on a worker thread; `due(t_ns)` hands over the plan once it is done."""
+
+    def __init__(self, pipeline: PolicyPipeline):
+        self.pipeline = pipeline
+        self._executor = ThreadPoolExecutor(1, thread_name_prefix="cfswarm-policy")
+        self._pending: tuple[int, Future] | None = None  # (start tick, plan)
+
+    def may_start(self, step: int, t_ns: int) -> bool:
+        return self._pending is None
+
+    def start(self, inputs: StepInputs) -> None:
+        self._pending = (inputs.t_ns, self._executor.submit(self.pipeline.plan, inputs))
+
+    def due(self, t_ns: int) -> tuple[int, Plan] | None:
+        """(start tick, plan) when the pending step is done, else None."""
+        if self._pending is None or not self._pending[1].done():
+            return None
+        started, future = self._pending
+        self._pending = None
+        return started, future.result()
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+
+@dataclass(frozen=True)
+class StepTiming:
+    started_ns: int
+    applied_ns: int
+
+
+class ReplayPlanner:
+    """Plans inline and starts and applies each step on the ticks the flight log recorded for it."""
+
+    def __init__(self, pipeline: PolicyPipeline, timings: dict[int, StepTiming]):
+        self.pipeline = pipeline
+        self.timings = timings
+        self._pending: tuple[int, int, Plan] | None = None  # (start tick, apply tick, plan)
+
+    def may_start(self, step: int, t_ns: int) -> bool:
+        timing = self.timings.get(step)
+        return self._pending is None and timing is not None and timing.started_ns == t_ns
+
+    def start(self, inputs: StepInputs) -> None:
+        self._pending = (inputs.t_ns, self.timings[inputs.step].applied_ns, self.pipeline.plan(inputs))
+
+    def due(self, t_ns: int) -> tuple[int, Plan] | None:
+        if self._pending is None or t_ns < self._pending[1]:
+            return None
+        started, _, plan = self._pending
+        self._pending = None
+        return started, plan
+
+    def close(self) -> None:
+        """Nothing runs in the background."""
