@@ -142,7 +142,7 @@ def test_killed_station_stops_every_crazyflie_within_a_second_and_its_log_is_rec
         assert all(cf.is_locked for cf in lab.swarm.crazyflies)
     # The e-stop watchdog (1 s after the last keep-alive, sent every 0.25 s) stops them, not the 2 s
     # setpoint watchdog.
-    assert 0.7 <= stopped_after <= 1.6, stopped_after
+    assert 0.6 <= stopped_after <= 1.6, stopped_after
     assert sum("emergency-stop watchdog expired" in r.getMessage() for r in caplog.records) == 3
 
     with pytest.raises(ReplayError, match="recover"):

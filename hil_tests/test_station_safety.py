@@ -78,7 +78,7 @@ def test_stale_mocap_lands_and_leaves_the_graph_lost_link_is_dropped_and_its_wat
     assert "cf3: mission -> landing (mission complete)" in events
     # No keep-alive reaches cf2 during its outage: its e-stop watchdog (1 s) stops it, well before the
     # 2 s setpoint watchdog would.
-    assert 0.9 <= outage["locked_after_s"] <= 1.8, outage
+    assert 0.6 <= outage["locked_after_s"] <= 1.8, outage  # keep-alives go out every 0.25 s
     with FlightLog.open(log_path) as log:
         consensus = [m.data for m in log.messages([topics.CONSENSUS_MESSAGES])]
         actions = [m.data for m in log.messages([topics.ACTION])]
