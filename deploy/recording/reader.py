@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterable, Iterator
 
 import numpy as np
+import orjson
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import McapError
 from mcap.data_stream import ReadDataStream
@@ -38,24 +39,25 @@ class FlightLogError(RuntimeError):
 
 def decode_json(data: bytes) -> Any:
     """A JSON channel's message, with recorder.encode_json's packed arrays back as (read-only) numpy arrays."""
-    return _JSON_DECODER.decode(data.decode())
+    message = orjson.loads(data)
+    # Only a message that holds a packed array needs the walk (the GP states); the substring test is cheap.
+    return _unpack_arrays(message) if b'"base64":' in data else message
+
+
+def _unpack_arrays(value: Any) -> Any:
+    if isinstance(value, dict):
+        if value.keys() == recorder.PACKED_ARRAY_KEYS:
+            raw = base64.b64decode(value["base64"])
+            return np.frombuffer(raw, dtype=np.dtype(value["dtype"])).reshape(value["shape"])
+        return {k: _unpack_arrays(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_unpack_arrays(v) for v in value]
+    return value
 
 
 class _JsonDecoderFactory(DecoderFactory):
     def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[bytes], Any] | None:
         return decode_json if message_encoding == "json" else None
-
-
-def _unpack_array(value: dict) -> Any:
-    if value.keys() == recorder.PACKED_ARRAY_KEYS:
-        raw = base64.b64decode(value["base64"])
-        return np.frombuffer(raw, dtype=np.dtype(value["dtype"])).reshape(value["shape"])
-    return value
-
-
-# Stateless, so one serves every log; json.loads(object_hook=...) would build a decoder per message.
-_JSON_DECODER = json.JSONDecoder(object_hook=_unpack_array)
-
 
 
 @dataclass(frozen=True)
