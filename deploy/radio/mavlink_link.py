@@ -440,10 +440,14 @@ class MavlinkLink:
         return (f"{where}: no heartbeat within {timeout_s:.1f} s; check the URL, that the vehicle is powered and "
                 "that its MAVLink port streams to this host")
 
-    def close(self) -> None:
-        self._stop_event.set()
+    def close(self, drain_s: float = 2.5) -> None:
+        """Let queued commands (a land or disarm sent just before) finish for up to drain_s, then stop."""
         self._jobs.put(None)
-        with self._ack_cond:  # wake a command waiting for its ACK
+        job_thread = next((t for t in self._threads if t.name.startswith("mavlink-cmd-")), None)
+        if job_thread is not None and job_thread is not threading.current_thread():
+            job_thread.join(timeout=drain_s)
+        self._stop_event.set()
+        with self._ack_cond:  # wake a command still waiting for its ACK
             self._ack_cond.notify_all()
         for thread in self._threads:
             if thread is not threading.current_thread():

@@ -149,3 +149,15 @@ def test_a_setpoint_during_takeoff_replaces_the_climb_but_not_the_arming(start_e
     assert vehicle.true_velocity_enu[2] == pytest.approx(0.4, abs=0.1)  # following the velocity, not the ramp
     link.land(1.0)  # a new phase does cancel
     assert wait_until(lambda: vehicle.mode == "LAND", 2.0)
+
+
+def test_close_lets_a_queued_disarm_reach_the_vehicle(start_emulator, open_link, mocap_feed, wait_until):
+    emulator = start_emulator(1)
+    link = open_link(emulator)
+    feed = mocap_feed([(link, emulator.vehicles[0])])
+    assert wait_until(lambda: emulator.vehicles[0].counters.poses_fused > 3, 3.0)
+    link.arm()
+    feed.__exit__()
+    link.stop()
+    link.close()  # straight after: the disarm is still queued
+    assert not emulator.vehicles[0].armed
