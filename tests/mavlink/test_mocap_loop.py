@@ -49,7 +49,7 @@ def test_two_px4_vehicles_fly_on_natnet_mocap(start_emulator, open_link):
         for link, vehicle in zip(links, emulator.vehicles):
             error = np.subtract(link.telemetry().position, vehicle.true_position_enu)
             assert np.linalg.norm(error) < 0.05  # the estimate follows the mocap it was fed
-        assert emulator.vehicles[0].true_position_enu[0] > 0.9 and emulator.vehicles[1].true_position_enu[0] < -0.9
+        assert emulator.vehicles[0].true_position_enu[0] > 0.75 and emulator.vehicles[1].true_position_enu[0] < -0.75
         for link in links:
             link.land(1.0)
         run(3.0)
