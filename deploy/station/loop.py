@@ -20,9 +20,9 @@ from cfswarm.deploy.radio.base import VehicleLink
 from cfswarm.deploy.station.belief import Beliefs, CommGraph
 from cfswarm.deploy.station.command import VelocityCommand, map_actions
 from cfswarm.deploy.station.inputs import TickInput, VehicleStatus
-from cfswarm.deploy.station.phases import AgentMode, FlightSchedule, Manoeuvre, ModeChange, ModeSupervisor, Phase
+from cfswarm.deploy.station.phases import SETTLE_S, AgentMode, FlightSchedule, Manoeuvre, ModeChange, ModeSupervisor, Phase
 from cfswarm.deploy.station.safety import AgentHealthInput, SafeSetpoints, Verdict, assess_health, filter_velocities
-from cfswarm.deploy.station.planner import LivePlanner, Plan, PolicyPipeline, ReplayPlanner, StepInputs, StepTiming
+from cfswarm.deploy.station.planner import InlinePlanner, LivePlanner, Plan, PolicyPipeline, StepInputs, StepTiming
 from cfswarm.deploy.station.sensing import SensorReadings
 from cfswarm.deploy.station.streaming import Setpoint, SetpointKind, SetpointStreamer
 from cfswarm.mocap.tracker import AgentTrack, Tracker
@@ -98,12 +98,13 @@ class StationState:
 
 
 class Station:
-    """One flight's pipeline. `links` is None in a replay (nothing is sent)."""
+    """One flight's pipeline, fed one TickInput per tick."""
 
     def __init__(self, cfg: FlightConfig, policy: Policy, seeds: Seeds, spec: ObservationSpec,
                  links: Sequence[VehicleLink] | None = None, recorder=None,
                  step_timings: dict[int, StepTiming] | None = None):
-        """`links` None: a replay (nothing is sent; policy steps run inline on the recorded `step_timings`)."""
+        """With `links` a flight: poses and setpoints are sent, policy steps run on a worker. Without, nothing
+        is sent and steps run inline: on the ticks of `step_timings` (a replay), or when due (tests)."""
         self.cfg = cfg
         self.names = [v.name for v in cfg.vehicles]
         n = len(self.names)
@@ -111,8 +112,8 @@ class Station:
         self.seeds = seeds
         self.tracker = Tracker({v.name: v.rigid_body for v in cfg.vehicles})
         pipeline = PolicyPipeline(cfg, policy, spec, seeds.sensor)
-        self.planner = LivePlanner(pipeline) if links is not None else ReplayPlanner(pipeline, step_timings or {})
-        self.supervisor = ModeSupervisor(n, round((cfg.mission.land_duration_s + 0.5) * 1e9))
+        self.planner = LivePlanner(pipeline) if links is not None else InlinePlanner(pipeline, step_timings)
+        self.supervisor = ModeSupervisor(n, round((cfg.mission.land_duration_s + SETTLE_S) * 1e9))
         self.links = list(links) if links is not None else None
         self.streamer = SetpointStreamer(self.links) if self.links is not None else None
         self.pose_forwarder = (PoseForwarder(dict(zip(self.names, self.links)), self.tracker)

@@ -18,7 +18,7 @@ from cfswarm.deploy.radio.base import VehicleLink
 from cfswarm.deploy.station.inputs import Operator
 from cfswarm.deploy.station.safety import Verdict
 
-SETTLE_S = 0.5  # hover after the takeoff command's duration before the mission starts
+SETTLE_S = 0.5  # after a takeoff or landing command's duration, before the next phase
 
 
 class Phase(str, Enum):
@@ -54,13 +54,11 @@ class FlightSchedule:
     takeoff_ns: int
     step_ns: int
     steps: int
-    land_ns: int
 
     @classmethod
     def from_config(cls, cfg: FlightConfig, start_ns: int) -> "FlightSchedule":
         return cls(start_ns, round((cfg.mission.takeoff_duration_s + SETTLE_S) * 1e9),
-                   round(cfg.workspace.policy_step_s * 1e9), cfg.policy_steps,
-                   round((cfg.mission.land_duration_s + SETTLE_S) * 1e9))
+                   round(cfg.workspace.policy_step_s * 1e9), cfg.policy_steps)
 
     @property
     def mission_start_ns(self) -> int:
@@ -101,7 +99,7 @@ class ModeSupervisor:
     """Each agent's mode; `update` applies one tick's schedule, verdicts and operator request."""
 
     n_agents: int
-    land_ns: int
+    land_ns: int  # from the landing command to motors off
     modes: list[AgentMode] = field(init=False)
     since_ns: list[int] = field(init=False)
 

@@ -6,7 +6,7 @@ setpoint stream and the pose forwarding (a Crazyflie levels off after 500 ms wit
 flight (`LivePlanner`) a step starts on the first tick at or after its time (once the previous one is
 applied), runs on a worker while the loop keeps streaming the held command, and is applied on the first
 tick after it finished. A step that overruns its period delays the next; the mission still ends on time.
-The log records each step's start and apply ticks, and a replay (`ReplayPlanner`) plans inline and
+The log records each step's start and apply ticks, and a replay (`InlinePlanner`) plans inline and
 starts and applies every step on exactly those ticks, so it reproduces the flight bit for bit.
 """
 
@@ -109,20 +109,27 @@ class StepTiming:
     applied_ns: int
 
 
-class ReplayPlanner:
-    """Plans inline and starts and applies each step on the ticks the flight log recorded for it."""
+class InlinePlanner:
+    """Plans on the loop thread. Given the step timings a flight log recorded (replay), it starts and
+    applies each step on exactly those ticks; without them (tests, simulation) it starts a step when it
+    is due and applies it on the same tick."""
 
-    def __init__(self, pipeline: PolicyPipeline, timings: dict[int, StepTiming]):
+    def __init__(self, pipeline: PolicyPipeline, timings: dict[int, StepTiming] | None = None):
         self.pipeline = pipeline
         self.timings = timings
         self._pending: tuple[int, int, Plan] | None = None  # (start tick, apply tick, plan)
 
     def may_start(self, step: int, t_ns: int) -> bool:
+        if self._pending is not None:
+            return False
+        if self.timings is None:
+            return True
         timing = self.timings.get(step)
-        return self._pending is None and timing is not None and timing.started_ns == t_ns
+        return timing is not None and timing.started_ns == t_ns
 
     def start(self, inputs: StepInputs) -> None:
-        self._pending = (inputs.t_ns, self.timings[inputs.step].applied_ns, self.pipeline.plan(inputs))
+        applied = inputs.t_ns if self.timings is None else self.timings[inputs.step].applied_ns
+        self._pending = (inputs.t_ns, applied, self.pipeline.plan(inputs))
 
     def due(self, t_ns: int) -> tuple[int, Plan] | None:
         if self._pending is None or t_ns < self._pending[1]:

@@ -78,12 +78,12 @@ class StatusView:
         for i, name in enumerate(station.names):
             track = output.tracks[name]
             mode = station.modes[i].value
-            t = inputs.telemetry[i]
+            latency = inputs.telemetry[i].link_latency_ms if inputs.telemetry else None
             action = self._actions.get(i)
             table.add_row(
                 name, Text(mode, style=MODE_STYLES.get(mode, "")), output.verdicts[i].value,
                 "-" if track.position is None else "(" + ", ".join(f"{v:5.2f}" for v in track.position) + ")",
-                _fmt(t.battery_v, ".2f", " V"), _fmt(t.link_latency_ms, ".0f", " ms"),
+                _fmt(inputs.vehicles[i].battery_v, ".2f", " V"), _fmt(latency, ".0f", " ms"),
                 _fmt(track.age_ms, ".0f", " ms"), str(self._samples.get(i, 0)),
                 "-" if action is None else f"({action[0]:+.2f}, {action[1]:+.2f})",
             )

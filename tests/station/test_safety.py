@@ -72,16 +72,14 @@ def test_altitude_hold_and_uncommanded_agents_get_zero():
     assert out.velocity[0, 2] == pytest.approx(0.2) and np.all(out.velocity[1] == 0)
 
 
-HEALTHY = AgentHealthInput(mocap_age_s=0.01, position=(0.0, 0.0, 1.0), link_connected=True, telemetry_age_s=0.1,
-                           battery_v=3.9, locked=False)
+HEALTHY = AgentHealthInput(mocap_age_s=0.01, position=(0.0, 0.0, 1.0), link_up=True, battery_v=3.9, locked=False)
 
 
 @pytest.mark.parametrize("change, verdict", [
     ({}, Verdict.OK),
     ({"mocap_age_s": 0.3}, Verdict.MOCAP_STALE),
     ({"mocap_age_s": math.inf, "position": None}, Verdict.MOCAP_STALE),
-    ({"link_connected": False}, Verdict.LINK_LOST),
-    ({"telemetry_age_s": 0.6}, Verdict.LINK_LOST),
+    ({"link_up": False}, Verdict.LINK_LOST),
     ({"battery_v": 3.1}, Verdict.BATTERY_CRITICAL),
     ({"battery_v": None}, Verdict.OK),
     ({"position": (2.5, 0.0, 1.0)}, Verdict.OUTSIDE_GEOFENCE),

@@ -1,0 +1,93 @@
+"""The tick without a network: synthetic mocap frames and vehicle status in, modes, steps and setpoints out."""
+
+import dataclasses
+import io
+
+import numpy as np
+from rich.console import Console
+
+from cfswarm.deploy.config import default_dry_run_config_path, load_config
+from cfswarm.deploy.station.inputs import Operator, TickInput, VehicleStatus
+from cfswarm.deploy.station.loop import Seeds, Station
+from cfswarm.deploy.station.runner import make_policy
+from cfswarm.deploy.station.status_view import StatusView
+from cfswarm.deploy.station.streaming import SetpointKind
+from cfswarm.mocap.frame import BodyPose, MocapFrame
+
+FRAME_NS = 10_000_000
+HOVER = {"cf1": (-1.0, -1.0, 1.0), "cf2": (1.0, -1.0, 1.0), "cf3": (0.0, 1.2, 1.0)}
+
+
+def config():
+    cfg = load_config(default_dry_run_config_path())
+    return dataclasses.replace(cfg, mission=dataclasses.replace(
+        cfg.mission, duration_s=1.0, takeoff_duration_s=0.5, land_duration_s=0.5))
+
+
+def fly_ticks(cfg, *, hidden_from_ns=None, link_down_from_ns=None, operator_at_ns=None, policy=None, seconds=4.0):
+    """cf1's body vanishes from the frames at hidden_from_ns; cf2's link goes down at link_down_from_ns."""
+    policy_spec = policy or make_policy(cfg, 0)
+    station = Station(cfg, *policy_spec[:1], Seeds.from_mission_seed(cfg.mission.seed), policy_spec[1])
+    outputs = []
+    for k in range(round(seconds * 1e9 / FRAME_NS)):
+        t = 1_000_000_000 + k * FRAME_NS
+        bodies = {name: BodyPose(p) for name, p in HOVER.items()
+                  if not (name == "cf1" and hidden_from_ns is not None and t >= hidden_from_ns)}
+        vehicles = tuple(VehicleStatus(not (i == 1 and link_down_from_ns is not None and t >= link_down_from_ns), 4.0)
+                         for i in range(3))
+        operator = Operator.LAND_ALL if operator_at_ns is not None and t >= operator_at_ns else Operator.NONE
+        outputs.append(station.tick(TickInput(t, MocapFrame(t, bodies, k), vehicles, operator)))
+        if station.done:
+            break
+    return station, outputs
+
+
+def test_a_flight_takes_off_runs_every_step_streams_at_the_rate_and_lands():
+    station, outputs = fly_ticks(config())
+    assert [m.value for m in station.modes] == ["landed"] * 3
+    kinds = [s.kind for o in outputs for s in o.setpoints]
+    assert kinds[:3] == [SetpointKind.TAKEOFF] * 3 and kinds.count(SetpointKind.LAND) == 3
+    steps = [o.policy_step.step for o in outputs if o.policy_step is not None]
+    assert steps == list(range(5))
+    stream_ticks = [o.t_ns for o in outputs if any(s.kind is SetpointKind.VELOCITY for s in o.setpoints)]
+    assert len(stream_ticks) == 20 and set(np.diff(stream_ticks)) == {50_000_000}  # 20 Hz for 1 s
+    keep_alives = [o.t_ns for o in outputs if o.keep_alive]
+    assert max(np.diff(keep_alives)) <= 250_000_000
+
+
+def test_the_same_inputs_give_bit_identical_outputs():
+    _, first = fly_ticks(config())
+    _, second = fly_ticks(config())
+    a = [(o.policy_step.beliefs.matrices.tobytes(), o.policy_step.actions.tobytes()) for o in first if o.policy_step]
+    b = [(o.policy_step.beliefs.matrices.tobytes(), o.policy_step.actions.tobytes()) for o in second if o.policy_step]
+    assert a == b and [o.setpoints for o in first] == [o.setpoints for o in second]
+
+
+def test_stale_mocap_lands_that_agent_and_takes_it_out_of_the_graph():
+    station, outputs = fly_ticks(config(), hidden_from_ns=1_000_000_000 + 1_200_000_000)
+    assert [m.value for m in station.modes] == ["landed"] * 3
+    assert any("cf1: mission -> landing (mocap stale)" in e for o in outputs for e in o.events)
+    late = [o.policy_step for o in outputs if o.policy_step is not None and o.policy_step.step >= 3]
+    assert late and all(not s.graph.active[0] and not s.graph.adjacency[0].any() for s in late)
+
+
+def test_lost_link_drops_and_first_operator_request_lands_everyone_else():
+    station, outputs = fly_ticks(config(), link_down_from_ns=2_200_000_000, operator_at_ns=2_500_000_000)
+    assert [m.value for m in station.modes] == ["landed", "dropped", "landed"]
+    events = [e for o in outputs for e in o.events]
+    assert "cf2: mission -> dropped (link lost)" in events
+    assert "cf1: mission -> landing (operator: land all)" in events
+
+
+def test_the_status_view_renders_every_agent():
+    cfg = config()
+    station, outputs = fly_ticks(cfg, seconds=1.2)
+    view = StatusView(cfg, console=Console(file=io.StringIO(), width=160))
+    inputs = TickInput(outputs[-1].t_ns, None, (VehicleStatus(True, 4.0),) * 3)
+    for output in outputs:
+        view.update(station, inputs, output)
+    text = io.StringIO()
+    Console(file=text, width=160).print(view.render(station, inputs, outputs[-1]))
+    rendered = text.getvalue()
+    assert all(name in rendered for name in HOVER) and "mission" in rendered and "phase mission" in rendered
+    assert any("-> mission" in line for line in view.events)
