@@ -142,6 +142,9 @@ class CflibLink:
         """Closes the link (cflib sends a zero setpoint first: motors off). Takes up to about 1 s."""
         cf, self._cf = self._cf, None
         if cf is not None:
+            # cflib closes the socket before it stops its ping thread; a ping sent in between fails, and its
+            # error handler then tries to join the ping thread from itself. Stop the pings first.
+            cf.link_statistics.stop()
             cf.close_link()
         self._stage = Stage.REQUESTED
         self._telemetry = None
