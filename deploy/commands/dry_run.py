@@ -18,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
+    import logging
     import sys
     from pathlib import Path
 
@@ -47,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
                 with VehicleSwarm(lab.cfg.vehicles) as swarm:
                     summary = fly(lab.cfg, swarm, source, "dry-run", Path(args.log) if args.log else None,
                                   config_text=path.read_text(), show_view=not args.no_view and sys.stdout.isatty())
+                    # Closing the links ends the keep-alives, so every landed virtual Crazyflie's e-stop
+                    # watchdog fires (the firmware has no way to disarm it): expected, not worth a warning.
+                    logging.getLogger("cfswarm.deploy.virtual").setLevel(logging.ERROR)
             finally:
                 source.close()
     except (LinkError, MocapError, OSError, RuntimeError) as error:

@@ -41,4 +41,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     finally:
         source.close()
+    if summary.preflight.passed:
+        print("note: the e-stop watchdog stays armed after landing (the firmware cannot disarm it), so every "
+              "Crazyflie locks about a second after the links close: power-cycle them before the next flight")
     return print_summary(summary)
