@@ -32,6 +32,8 @@ from cfswarm.mocap.truth import TruthBoard
 
 MIN_RATE_HZ = 100.0
 MAX_RATE_HZ = 360.0
+# A frame later than this is not served at all (the machine stalled; clients see a gap).
+MAX_LATE_S = 0.05
 # A command socket that has not sent a keep-alive for this long stops receiving frames.
 KEEPALIVE_EXPIRY_S = 2.0
 
@@ -173,11 +175,13 @@ class NatNetEmulator:
                     except EOFError:  # whoever started us is gone: stop serving
                         self.running = False
             now = time.monotonic()
-            if now >= next_frame:
+            # Cameras expose on a fixed clock: frames this process was too busy to serve on time go
+            # out late (up to MAX_LATE_S), so that the stream keeps its rate on a loaded machine.
+            if now - next_frame > MAX_LATE_S:
+                next_frame = now
+            while now >= next_frame:
                 self._sample(now)
                 next_frame += period
-                if now - next_frame > period:  # fell behind (machine busy): skip, as a camera would
-                    next_frame = now + period
             while self.outbox and self.outbox[0][0] <= now:
                 self._send(self.outbox.popleft()[1])
 

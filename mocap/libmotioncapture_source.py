@@ -38,6 +38,8 @@ CLIENT_OPTIONS: Mapping[str, frozenset[str]] = MappingProxyType({
     "mock": frozenset({"rigid_bodies", "pointcloud", "frequency"}),
 })
 CLIENT_MEMORY_LIMIT_BYTES = 2 << 30
+# Spawning the worker and importing motioncapture; not part of the mocap's connect timeout.
+WORKER_START_TIMEOUT_S = 30.0
 # Backends libmotioncapture has but the PyPI wheel was built without.
 NOT_IN_WHEEL = frozenset({"nokov", "fzmotion", "motionanalysis", "optitrack_closed_source"})
 
@@ -107,6 +109,7 @@ def _client_main(kind: str, client_config: dict[str, str], conn: Connection, par
     os.dup2(devnull, 1)
     import motioncapture
 
+    conn.send(("connecting", time.monotonic_ns()))  # the connect timeout starts now, not at spawn
     try:
         client = motioncapture.connect(kind, client_config)
     except RuntimeError as error:
@@ -127,6 +130,7 @@ def _client_main(kind: str, client_config: dict[str, str], conn: Connection, par
 
 class ClientState(enum.Enum):
     IDLE = "idle"
+    STARTING = "starting"  # worker process spawned, importing
     CONNECTING = "connecting"
     STREAMING = "streaming"
     WAITING_TO_RECONNECT = "waiting_to_reconnect"
@@ -182,7 +186,7 @@ class LibMotionCaptureSource:
         self._process.start()
         child_end.close()
         self._conn = parent_end
-        self._enter(ClientState.CONNECTING)
+        self._enter(ClientState.STARTING)
 
     def _kill(self) -> None:
         if self._process is not None:
@@ -260,6 +264,8 @@ class LibMotionCaptureSource:
                 return
             if message[0] == "frame":
                 self._on_frame(*message[1:])
+            elif message[0] == "connecting":
+                self._enter(ClientState.CONNECTING)
             elif message[0] == "connected":
                 self.connects += 1
                 self.body_check.reset()
@@ -307,6 +313,8 @@ class LibMotionCaptureSource:
     # -- watchdog ------------------------------------------------------------------------------
     def _next_watch_ns(self) -> int:
         now = time.monotonic_ns()
+        if self.state is ClientState.STARTING:
+            return self._since_ns + int(WORKER_START_TIMEOUT_S * 1e9)
         if self.state is ClientState.CONNECTING:
             return self._since_ns + int(self.config.connect_timeout_s * 1e9)
         if self.state is ClientState.WAITING_TO_RECONNECT:
@@ -317,7 +325,10 @@ class LibMotionCaptureSource:
 
     def _watch(self) -> None:
         now = time.monotonic_ns()
-        if self.state is ClientState.CONNECTING and now - self._since_ns > self.config.connect_timeout_s * 1e9:
+        if self.state is ClientState.STARTING and now - self._since_ns > WORKER_START_TIMEOUT_S * 1e9:
+            self._restart(EventKind.CONNECT_TIMEOUT, f"the {self.config.type} client process did not start within "
+                          f"{WORKER_START_TIMEOUT_S:g} s; is this machine overloaded?")
+        elif self.state is ClientState.CONNECTING and now - self._since_ns > self.config.connect_timeout_s * 1e9:
             self._restart(EventKind.CONNECT_TIMEOUT,
                                 f"could not connect to {self.config.address} within {self.config.connect_timeout_s:g} s"
                                 f"; is the mocap running and streaming to this host on that port?")

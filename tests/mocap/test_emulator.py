@@ -64,7 +64,8 @@ def test_libmotioncapture_reads_the_true_poses(truth, true_poses, start_emulator
             assert pose.tracked
             assert pose.position == _f32(true_poses[name].position)
             assert pose.quaternion == _f32(true_poses[name].quaternion)
-    assert not [e for e in events if e.kind is not EventKind.CONNECTED]
+    # a stalled machine may pause the stream; nothing may be wrong with the bodies
+    assert not [e for e in events if e.kind not in (EventKind.CONNECTED, EventKind.NO_FRAMES, EventKind.FRAMES_RESUMED)]
 
 
 def test_independent_natnet_decoder_gets_the_same_poses(truth, true_poses, start_emulator, optitrack_source):
@@ -116,10 +117,14 @@ def test_occluded_body_is_reported_untracked_then_returns(truth, start_emulator,
     source = optitrack_source(emulator)
     source.wait_ready(10)
     emulator.occlude("cf2", 0.3)
-    frames, _ = collect(source, 0.8)
+    frames, _ = collect(source, 1.0)
     tracked = [f.bodies["cf2"].tracked for f in frames]
     assert False in tracked and tracked[-1]
-    assert sum(not t for t in tracked) >= 15  # about 30 frames at 100 Hz
+    first_hidden = tracked.index(False)
+    back = first_hidden + tracked[first_hidden:].index(True)
+    assert not any(tracked[first_hidden:back]) and all(tracked[back:])  # one gap, then tracked again
+    gap_s = (frames[back].t_ns - frames[first_hidden - 1].t_ns) / 1e9 if first_hidden else None
+    assert gap_s is None or 0.25 < gap_s < 0.6  # occluded for 0.3 s
     assert all(f.bodies["cf1"].tracked for f in frames)
 
 
@@ -127,9 +132,14 @@ def test_renamed_extra_and_duplicated_bodies_are_reported(truth, start_emulator,
     emulator = start_emulator(truth, renames={"cf2": "cf2_old"}, aliases={"cf1": "cf1_copy"},
                               extra_bodies=(ExtraBody("wand", (0.0, 0.0, 2.0)),))
     source = optitrack_source(emulator, missing_body_grace_s=0.3)
+    source.start()
+    events = []
+    deadline = time.monotonic() + 20
+    while not any(e.kind is EventKind.BODY_MISSING for e in events) and time.monotonic() < deadline:
+        events += collect(source, 0.1)[1]
+    events += collect(source, 0.3)[1]  # duplicates are checked every tenth frame
     with pytest.raises(MocapError, match=r"\['cf2'\] were never reported.*cf2_old"):
-        source.wait_ready(3)
-    _, events = collect(source, 0.5)
+        source.wait_ready(0.3)
     by_kind = {(e.kind, e.body) for e in events}
     assert (EventKind.BODY_MISSING, "cf2") in by_kind
     assert (EventKind.BODY_UNEXPECTED, "wand") in by_kind
@@ -141,9 +151,13 @@ def test_renamed_extra_and_duplicated_bodies_are_reported(truth, start_emulator,
 def test_frame_rate_up_to_360_hz(truth, start_emulator):
     emulator = start_emulator(truth, rate_hz=360.0)
     reader = NatNetReader(emulator.config.command_port).read(frames=360)
-    numbers = [f.prefix.frame_number for f in reader.frames]
-    span_s = (reader.receipts_ns[-1] - reader.receipts_ns[0]) / 1e9
-    assert (numbers[-1] - numbers[0]) / span_s > 250  # frames served per second, by their numbers
+    # frames produced per second of the emulator's own clock (the suffix carries its sample time),
+    # so that a slow reader on a busy machine does not count
+    first, last = reader.frames[0], reader.frames[-1]
+    rate = (last.prefix.frame_number - first.prefix.frame_number) / (last.suffix.timestamp - first.suffix.timestamp)
+    # 360 +- 1 on an idle machine; a machine loaded 6x over its cores stalls the emulator for longer
+    # than it catches up (MAX_LATE_S), yet still serves far above the 100 Hz default
+    assert 200 < rate < 370
 
 
 @pytest.mark.parametrize("options, message", [

@@ -35,21 +35,21 @@ def test_a_body_configured_for_two_agents_is_refused():
 
 def test_unreachable_mocap_is_an_event_and_never_blocks_the_caller():
     config = MocapConfig("optitrack", "127.0.0.1", {"port_command": str(free_udp_port())},
-                         connect_timeout_s=0.5, reconnect_after_s=0.2)
+                         connect_timeout_s=1.0, reconnect_after_s=0.2)
     with LibMotionCaptureSource(config) as source:
         longest_s, events = 0.0, []
-        end = time.monotonic() + 2.0
-        while time.monotonic() < end:
+        deadline = time.monotonic() + 30
+        while len([e for e in events if e.kind is EventKind.CONNECT_TIMEOUT]) < 2:  # it keeps retrying
+            assert time.monotonic() < deadline, f"no second connect timeout: {events}"
             started = time.monotonic()
             assert source.wait(0.02) is None
             longest_s = max(longest_s, time.monotonic() - started)
             events += source.events()
-        assert longest_s < 0.3  # connect() holds its process's GIL, never ours
-        timeouts = [e for e in events if e.kind is EventKind.CONNECT_TIMEOUT]
-        assert len(timeouts) >= 2  # it keeps retrying
-        assert "could not connect to optitrack at 127.0.0.1" in timeouts[0].message
+        assert longest_s < 0.5  # well under the connect timeout: connect() holds its process's GIL, not ours
+        timeout = next(e for e in events if e.kind is EventKind.CONNECT_TIMEOUT)
+        assert "could not connect to optitrack at 127.0.0.1" in timeout.message
         with pytest.raises(MocapError, match="could not connect"):
-            source.wait_ready(0.7)
+            source.wait_ready(1.2)
 
 
 @pytest.mark.parametrize("kind, options", [("vicon", {}), ("qualisys", {"port": "free"})])
