@@ -68,6 +68,7 @@ class ClassicalParams:
     mean_peak: float = 0.6  # a GP-mean local maximum this high is a target candidate too, and ...
     merge_radius: float = 0.3  # ... replaces matched-filter candidates this close to it
     explore_cap: float = 3.0  # cap of exp(LLR) in the explore value (partial evidence attracts)
+    goal_possible: float = 0.5  # explore goals only where exp(LLR) is at least this (not ruled out)
     explore_length: float = 0.7  # distance scale of the expected-reward kernel (the reward's d_char)
     agent_margin: float = 0.13  # keep centres this far apart (collision below 0.10)
     obstacle_margin: float = 0.18  # keep this far from obstacle centres (collision below 0.15)
@@ -179,6 +180,8 @@ class ClassicalSearchTrackPolicy:
         offsets = np.arange(-(len(axis) - 1), len(axis)) * pixel
         kernel = np.exp(-np.hypot(offsets[:, None], offsets[None, :]) / p.explore_length)
         value = fftconvolve(mine, kernel[None, None], mode="same", axes=(-2, -1))
+        # a goal where nothing can be left to find would stall the search in its own explored disc
+        value = np.where(possible >= p.goal_possible, value, value - value.max() - 1.0)
         flat = value.reshape(value.shape[:2] + (-1,)).argmax(axis=-1)
         rows, cols = np.unravel_index(flat, value.shape[-2:])
         return np.stack([axis[cols], axis[rows]], axis=-1)

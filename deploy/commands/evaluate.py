@@ -1,0 +1,66 @@
+"""`cfswarm evaluate`: a policy on the paper's configurations (Table 1), beside the paper's figures."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "evaluate"
+HELP = "Evaluate a policy (exported file or hover/random/classical) on the paper's Table 1 configurations."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", required=True, help="path of an exported policy, or hover, random, classical")
+    parser.add_argument("--configs", default="paper", help="'paper' (the 11 of Table 1) or names like A3T3O2,A5T5O2")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per configuration (default 100)")
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed (tuning used other seeds)")
+    parser.add_argument("--sigma-n", type=float, default=0.1, help="measurement noise std (default 0.1)")
+    parser.add_argument("--image-size", type=int, default=32, choices=(32, 64))
+    parser.add_argument("--d-char", type=float, default=0.4, help="reward characteristic distance (default 0.4)")
+    parser.add_argument("--backend", default="torchscript", choices=("torchscript", "onnx"))
+    parser.add_argument("--out", default=None, help="folder for results.csv and results.png")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+    from pathlib import Path
+
+    from rich.console import Console
+
+    from cfswarm.policy.env import EnvConfig, GPParams
+    from cfswarm.policy.evaluate import evaluate, make_policy, plot_results, results_table, write_csv
+    from cfswarm.policy.reward import RewardParams
+    from cfswarm.policy.runtime import PolicyFileError, PolicyMismatchError
+    from cfswarm.policy.scenario import resolve_scenarios
+
+    console = Console(width=170)  # the table has 10 columns; never wrap it in a log
+    if args.episodes < 1:
+        console.print("[red]--episodes must be at least 1[/red]")
+        return 2
+    try:
+        scenarios = resolve_scenarios(args.configs)
+    except ValueError as error:
+        console.print(f"[red]{error}[/red]")
+        return 2
+    base = EnvConfig(image_size=args.image_size, gp=GPParams(sigma_n=args.sigma_n), reward=replace(RewardParams(), d_char=args.d_char))
+    try:
+        make_policy(args.policy, base, args.backend)  # refuse a bad policy before any episode runs
+    except (PolicyFileError, PolicyMismatchError) as error:
+        console.print(f"[red]{error}[/red]")
+        return 2
+
+    def progress(result):
+        m = result.metrics
+        console.print(f"{result.scenario.name}: r_avg {m.mean('r_avg'):.3f}  d_final {m.mean('d_final'):.3f}  "
+                      f"cr_aa {m.mean('cr_aa'):.3f}  cr_ao {m.mean('cr_ao'):.3f}  ({m.episodes} episodes)")
+
+    results = evaluate(lambda config: make_policy(args.policy, config, args.backend, args.seed), scenarios, base,
+                       args.episodes, args.seed, progress)
+    title = f"{args.policy}, sigma_n = {args.sigma_n}, {args.episodes} episodes, seed {args.seed}"
+    console.print(results_table(results, title))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_csv(results, out / "results.csv")
+        plot_results(results, out / "results.png", args.policy)
+        console.print(f"wrote {out / 'results.csv'} and {out / 'results.png'}")
+    return 0
