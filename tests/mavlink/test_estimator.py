@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from cfswarm.deploy.mavlink_emulator import AutopilotParams
+from cfswarm.deploy.mavlink_emulator import AirframeParams, AutopilotParams
 
 
 def _error(vehicle) -> float:
@@ -13,7 +13,8 @@ def _error(vehicle) -> float:
 
 
 def test_estimate_drifts_without_mocap_and_holds_with_it(start_emulator, open_link, mocap_feed, wait_until):
-    emulator = start_emulator(2)
+    # No random walk: only the constant IMU drift of 0.05 m/s, so the figure below is deterministic.
+    emulator = start_emulator(2, airframe_params=AirframeParams(drift_walk_m_sqrt_s=0.0))
     fed = open_link(emulator, 0)
     open_link(emulator, 1)
     mocap_feed([(fed, emulator.vehicles[0])])
@@ -44,11 +45,11 @@ def test_pose_rate_limit_decimates_a_100hz_mocap(start_emulator, open_link):
     emulator = start_emulator(1)
     link = open_link(emulator, max_pose_rate_hz=50.0)
     start = time.monotonic()
-    while time.monotonic() - start < 1.0:
+    while time.monotonic() - start < 1.0:  # a mocap far faster than 50 Hz
         link.send_pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
-        time.sleep(0.01)
+        time.sleep(0.002)
     stats = link.stats()
-    assert 35 <= stats.poses_sent <= 55 and stats.poses_skipped > 20
+    assert 40 <= stats.poses_sent <= 53 and stats.poses_skipped > stats.poses_sent
 
 
 def test_vehicle_lands_when_mocap_stops_in_flight(start_emulator, open_link, mocap_feed, wait_until):

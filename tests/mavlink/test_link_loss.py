@@ -28,7 +28,7 @@ def test_latency_shows_in_link_latency(start_emulator, open_link, wait_until):
     assert wait_until(lambda: slow.telemetry().link_latency_ms is not None
                       and fast.telemetry().link_latency_ms is not None, 3.0)
     assert slow.telemetry().link_latency_ms > 30.0  # half the round trip: about 40 ms
-    assert fast.telemetry().link_latency_ms < 30.0
+    assert slow.telemetry().link_latency_ms > fast.telemetry().link_latency_ms + 20.0
 
 
 def test_commands_get_through_a_lossy_link(start_emulator, open_link, mocap_feed, wait_until):

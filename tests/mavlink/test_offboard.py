@@ -1,5 +1,6 @@
 """PX4's offboard rules as the emulator enforces them, flown through MavlinkLink."""
 
+import math
 import time
 
 import pytest
@@ -103,10 +104,12 @@ def test_velocity_setpoints_are_tracked_with_lag_not_teleported(start_emulator, 
     link = open_link(emulator)
     vehicle, _ = _fly_up(emulator, link, mocap_feed, wait_until)
     start = vehicle.true_position_enu
+    sent_at = time.monotonic()
     link.send_velocity((0.0, 1.0, 0.0))  # north in the lab frame
     time.sleep(0.1)
-    early = vehicle.true_position_enu
-    assert early[1] - start[1] < 0.08  # a 0.3 s velocity lag: far less than 1 m/s x 0.1 s
+    early, elapsed = vehicle.true_position_enu, time.monotonic() - sent_at
+    # A first-order lag of 0.3 s covers at most t - 0.3 (1 - exp(-t / 0.3)); a teleport covers t or more.
+    assert early[1] - start[1] <= elapsed - 0.3 * (1.0 - math.exp(-elapsed / 0.3)) + 0.01
     time.sleep(1.9)
     late = vehicle.true_position_enu
     assert 1.2 < late[1] - start[1] < 2.2
