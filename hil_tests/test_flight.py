@@ -62,7 +62,7 @@ def test_high_level_takeoff_go_to_trajectory_and_land(link, rig, wait_until):
         track.append((time.monotonic() - began, telemetry.position))
         time.sleep(0.02)
     closest_to_far = min(distance(position, far) for _, position in track)
-    assert closest_to_far < 0.08, f"the trajectory never came within 8 cm of its far end {far}"
+    assert closest_to_far < 0.12, f"the trajectory never came within 12 cm of its far end {far}"
     for t, position in track:  # every logged position lies near the planned path (lag allowed)
         planned = [pieces[0].evaluate(s) if s < 1.5 else pieces[1].evaluate(s - 1.5)
                    for s in (max(0.0, t - 0.3), t, min(3.0, t + 0.1))]

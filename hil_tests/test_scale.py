@@ -57,7 +57,7 @@ def test_ten_crazyflies_streaming_for_a_minute(toc_cache):
         hover = [(p[0], p[1], p[2] + 0.5) for p in (starts[name].position for name in names)]
 
         def poses() -> None:
-            truth = board.read()
+            truth = board.read(timeout_s=1.0)  # the writer process may be descheduled mid-write on a loaded host
             for link, name in zip(swarm, names):
                 link.send_pose(truth[name].position, truth[name].quaternion)
 
