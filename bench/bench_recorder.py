@@ -10,6 +10,8 @@ Figures printed:
   real time (log seconds written per wall second) at 100 Hz mocap, and the CPU time (both threads) per
   log second, i.e. the share of one core that recording costs a flight at real time;
 - enqueue: the loop thread's cost of Recorder.write for one tick's records, per tick (p50, p99);
+- builders: the loop thread's cost of one policy step's Foxglove messages, built in the loop or handed to
+  Recorder.write as functions that the writer thread builds;
 - latency: a 100 Hz tick (build the tick's records, then write them when the recorder is on) measured from
   its deadline to its end, p50 and p99, recorder off and on, and the on/off ratio.
 Timings on a shared 2-core machine are noisy: compare the ratios, rerun for the absolute figures.
@@ -27,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from cfswarm.deploy.recording.recorder import Recorder
-from cfswarm.deploy.recording.synthetic import SyntheticFlight, SyntheticMission, run_info
+from cfswarm.deploy.recording import topics
+from cfswarm.deploy.recording.synthetic import FENCE, PLACEMENT, SyntheticFlight, SyntheticMission, run_info
 
 
 def _ticks(mission: SyntheticMission) -> list[list]:
@@ -64,6 +67,39 @@ def throughput(agents: int, ticks: int, folder: Path) -> dict:
         "enqueue_us_p50": float(np.percentile(enqueue_ns, 50)) / 1e3,
         "enqueue_us_p99": float(np.percentile(enqueue_ns, 99)) / 1e3,
     }
+
+
+def builders(agents: int, folder: Path, repeats: int = 200) -> dict:
+    """The loop thread's cost of a tick's Foxglove messages: built in the loop, or handed over as functions
+    that the writer thread builds (Recorder.write accepts either)."""
+    mission = SyntheticMission(agents=agents)
+    poses = {n: ((0.1 * i, 0.2, 1.0), (0.0, 0.0, 0.0, 1.0)) for i, n in enumerate(mission.agent_names())}
+    grid = np.random.default_rng(0).random((mission.map_size, mission.map_size))
+    links = [(p1, p2) for i, (p1, _) in enumerate(poses.values()) for (p2, _) in list(poses.values())[i + 1:]]
+    targets = [(1.0, 1.0, 1.0), (-1.0, 1.0, 1.0), (1.0, -1.0, 1.0)]
+    obstacles = [((0.0, 0.0, 0.0), 0.25)]
+
+    def tick_messages(t_ns: int) -> list:
+        built = [(topics.TF, lambda: topics.transforms_message(t_ns, poses)),
+                 (topics.POSES, lambda: topics.poses_message(t_ns, list(poses.values()))),
+                 (topics.SCENE, lambda: topics.scene_message(t_ns, targets, obstacles, FENCE, links))]
+        for name in poses:
+            built.append((topics.gp_mean_topic(name), lambda: topics.grid_message(t_ns, grid, PLACEMENT)))
+            built.append((topics.gp_std_topic(name), lambda: topics.grid_message(t_ns, grid, PLACEMENT)))
+        return built
+
+    with Recorder(folder / f"builders_{agents}.mcap", run_info(mission), queue_size=10**6) as recorder:
+        start = time.perf_counter()
+        for k in range(repeats):
+            for topic, build in tick_messages(k):
+                recorder.write(topic, k, build())
+        in_loop = (time.perf_counter() - start) / repeats
+        start = time.perf_counter()
+        for k in range(repeats):
+            for topic, build in tick_messages(k):
+                recorder.write(topic, k, build)
+        deferred = (time.perf_counter() - start) / repeats
+    return {"agents": agents, "links": len(links), "in_loop_us": in_loop * 1e6, "deferred_us": deferred * 1e6}
 
 
 def _latency_run(mission: SyntheticMission, seconds: float, recorder: Recorder | None) -> tuple[np.ndarray, int]:
@@ -127,6 +163,11 @@ def main() -> None:
                   f"{r['x_real_time']:6.1f}x real time at 100 Hz  CPU {100 * r['cpu_share_at_real_time']:.1f}% of a core "
                   f"at real time  {r['mb_per_log_s']:.2f} MB per log second  "
                   f"enqueue per tick {r['enqueue_us_p50']:.0f} us p50, {r['enqueue_us_p99']:.0f} us p99")
+        print("Foxglove messages of one policy step (tf, poses, scene with every pair linked, 2 grids per agent)")
+        for agents in args.agents:
+            r = builders(agents, folder)
+            print(f"  N={r['agents']:>2} ({r['links']} links): built in the loop {r['in_loop_us']:7.0f} us, "
+                  f"handed over as functions {r['deferred_us']:5.0f} us")
         print("tick latency at 100 Hz, deadline to end of tick (build records [+ write them])")
         for agents in args.agents:
             r = latency(agents, args.latency_s, folder)

@@ -117,8 +117,10 @@ def _gather_scene(data: FlightData, t_s: float, scene) -> None:
             xy = np.array([(p.x, p.y) for p in entity.lines[0].points])
             data.fence = (tuple(xy.min(axis=0)), tuple(xy.max(axis=0)))
         elif entity.id == topics.LINKS_ENTITY and entity.lines:
-            points = [(p.x, p.y) for p in entity.lines[0].points]
-            data.links.add(t_s, list(zip(points[0::2], points[1::2])))
+            line = entity.lines[0]
+            points = [(p.x, p.y) for p in line.points]
+            ends = [points[i] for i in line.indices] if line.indices else points  # indexed or plain LineList
+            data.links.add(t_s, list(zip(ends[0::2], ends[1::2])))
     if targets:
         data.targets.add(t_s, [p for _, p in sorted(targets)])
     if obstacles:

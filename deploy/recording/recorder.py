@@ -157,26 +157,35 @@ class Recorder:
 
     # -- the loop's side ---------------------------------------------------------------------------------
     def write(self, topic: str, t_ns: int, message: Any) -> bool:
-        """Queue one message; False when it was dropped (queue full, recorder closed, bad topic or type)."""
+        """Queue one message; False when it was dropped (queue full, recorder closed, bad topic or type).
+
+        `message` is the topic's Foxglove message, a dict for a JSON topic, or a function of no arguments
+        that returns one: the writer thread then builds it, which takes the cost of building Foxglove
+        messages (about 10 us per pose) off the loop's thread. Whatever it reads must not change after.
+        """
         route = self._routes.get(topic) or self._open_channel(topic)
         if route is None:
             self._count_error(f"{topic}: not in the topic catalogue (deploy/recording/topics.py)")
             return False
-        expected = route.expected
-        fits = isinstance(message, dict) if expected is None else type(message) is expected
-        if not fits:
-            wanted = "dict" if expected is None else expected.__name__
-            self._count_error(f"{topic}: expects {wanted}, got {type(message).__name__}")
+        if not callable(message) and not self._fits(route, message):
             return False
         depth = self._queue.qsize()
         if self._closed or depth >= self._queue_size:
             with self._lock:
                 self._dropped += 1
             return False
-        self._queue.put((route.channel, t_ns, message))
+        self._queue.put((route, t_ns, message))
         if depth >= self._max_depth:
             self._max_depth = depth + 1
         return True
+
+    def _fits(self, route: _Route, message: Any) -> bool:
+        expected = route.expected
+        if isinstance(message, dict) if expected is None else type(message) is expected:
+            return True
+        wanted = "dict" if expected is None else expected.__name__
+        self._count_error(f"{route.channel.topic()}: expects {wanted}, got {type(message).__name__}")
+        return False
 
     def stats(self) -> RecorderStats:
         with self._lock:
@@ -259,13 +268,8 @@ class Recorder:
             if item is _Stop:
                 break
             if item is not None:
-                channel, last_t_ns, message = item
-                try:
-                    channel.log(encode_json(message) if isinstance(message, dict) else message, log_time=last_t_ns)
-                    with self._lock:
-                        self._written += 1
-                except Exception as error:  # a bad message must not stop the recording of the others
-                    self._count_error(f"{channel.topic()}: {error}")
+                route, last_t_ns, message = item
+                self._log(route, last_t_ns, message)
                 if time.perf_counter() - slice_start > GIL_SLICE_S:
                     time.sleep(0)
                     slice_start = time.perf_counter()
@@ -277,6 +281,18 @@ class Recorder:
                     self._count_error(f"flush of {self.path}: {error}")
                 next_flush = time.monotonic() + self._flush_interval_s
         self._report_drops(last_t_ns)
+
+    def _log(self, route: _Route, t_ns: int, message: Any) -> None:
+        try:
+            if callable(message):
+                message = message()
+                if not self._fits(route, message):
+                    return
+            route.channel.log(encode_json(message) if isinstance(message, dict) else message, log_time=t_ns)
+            with self._lock:
+                self._written += 1
+        except Exception as error:  # a bad message (or builder) must not stop the recording of the others
+            self._count_error(f"{route.channel.topic()}: {type(error).__name__}: {error}")
 
     def _report_drops(self, t_ns: int) -> None:
         with self._lock:

@@ -437,13 +437,17 @@ def scene_message(
                                  points=_box_edges(*fence), color=_FENCE_COLOR)],
         )
     )
+    # Each agent is an end of up to N-1 links: its point is written once and the segments index it
+    # (LinePrimitive.indices), which keeps a 30-agent full graph at 30 points rather than 870.
+    ends: dict[tuple[float, ...], int] = {}
+    indices = [ends.setdefault(tuple(end), len(ends)) for pair in links for end in pair]
     entities.append(
         SceneEntity(
             timestamp=stamp,
             frame_id=WORLD_FRAME,
             id=LINKS_ENTITY,
             lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, thickness=1.5, scale_invariant=True,
-                                 points=[Point3(x=q[0], y=q[1], z=q[2]) for a, b in links for q in (a, b)],
+                                 points=[Point3(x=p[0], y=p[1], z=p[2]) for p in ends], indices=indices,
                                  color=_LINK_COLOR)],
         )
     )

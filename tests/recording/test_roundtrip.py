@@ -1,6 +1,7 @@
 """Every topic written through the Recorder comes back from the reader as it was written."""
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -81,6 +82,8 @@ def test_typed_topics_decode_to_the_values_written(flight_log, mission):
     ids = [e.id for e in scene[0].data.entities]
     assert ids == ["target/0", "target/1", "target/2", "obstacle/0", "obstacle/1", "geofence", "links"]
     assert len(scene[0].data.entities[5].lines[0].points) == 24  # the 12 edges of the geofence box
+    links = scene[0].data.entities[6].lines[0]
+    assert len(links.points) == 3 and sorted(links.indices) == [0, 0, 1, 1, 2, 2]  # 3 agents, all in range
     written_means = [m for topic, _, m in records if topic == topics.gp_mean_topic("cf2")]
     assert len(means) == len(written_means)
     grid = means[-1].data
@@ -195,3 +198,31 @@ def test_messages_come_in_log_time_order_across_overlapping_chunks(tmp_path):
         assert window == [t for t in sorted(stamps) if 500_000_000 <= t < 900_000_000]
         steps_at_equal_times = [m.data["step"] for m in log.messages([topics.ACTION])]
         assert len(set(steps_at_equal_times)) == len(stamps)
+
+
+def test_a_function_is_built_on_the_writer_thread(tmp_path):
+    path = tmp_path / "deferred.mcap"
+    poses = {"cf1": ((0.5, 0.25, 1.0), (0.0, 0.0, 0.0, 1.0))}
+    built_on = []
+
+    def transforms():
+        built_on.append(threading.current_thread().name)
+        return topics.transforms_message(7, poses)
+
+    def broken():
+        raise RuntimeError("builder bug")
+
+    with Recorder(path, run_info(SyntheticMission())) as recorder:
+        assert recorder.write(topics.TF, 7, transforms)
+        assert recorder.write(topics.ACTION, 7, lambda: {"t_ns": 7, "step": 0, "agents": {"cf1": [0.1, 0.2]}})
+        assert recorder.write(topics.TF, 8, lambda: {"not": "transforms"})  # refused by the writer, counted
+        assert recorder.write(topics.TF, 9, broken)
+        assert recorder.write(topics.TF, 10, transforms)
+    stats = recorder.stats()
+    assert stats.written == 3 and stats.errors == 2 and "builder bug" in stats.last_error
+    assert built_on == ["cfswarm-recorder"] * 2
+    with FlightLog.open(path) as log:
+        tf = [m for m in log.messages([topics.TF])]
+        assert [m.log_time_ns for m in tf] == [7, 10]
+        assert tf[0].data.transforms[0].translation.y == 0.25
+        assert next(log.messages([topics.ACTION])).data["agents"] == {"cf1": [0.1, 0.2]}
