@@ -16,7 +16,8 @@ from pathlib import Path
 
 import torch
 
-from cfswarm.policy.networks import Actor
+from cfswarm.policy.env import EnvConfig
+from cfswarm.policy.networks import Actor, NetworkConfig
 from cfswarm.policy.observation import ObservationSpec
 
 FORMAT_NAME = "cfswarm-policy"
@@ -44,6 +45,15 @@ class PolicyMetadata:
     network: dict = field(default_factory=dict)  # NetworkConfig.to_dict() of the actor
     training: dict = field(default_factory=dict)  # the trainer's configuration (env, MADDPG, seeds, steps)
     format_version: int = FORMAT_VERSION
+
+    @classmethod
+    def for_training(cls, env: EnvConfig, network: NetworkConfig, training: dict) -> "PolicyMetadata":
+        """Metadata of an actor trained on `env`; `training` holds the trainer's settings (JSON-able)
+        and is stored with the environment's configuration under training["env"]."""
+        return cls(
+            observation=env.observation_spec, action_scale=env.physics.accel, max_speed=env.physics.max_speed,
+            network=network.to_dict(), training={**training, "env": env.to_dict()},
+        )
 
     @property
     def training_hash(self) -> str:
@@ -89,13 +99,14 @@ def export_actor(actor: Actor, path: str | Path, metadata: PolicyMetadata) -> Ex
     was_training = actor.training
     actor.eval()
     try:
-        with torch.no_grad():
+        # torch >= 2.10 deprecates TorchScript and the TorchScript-based ONNX exporter (the dynamo
+        # one needs onnxscript); both still work and TorchScript is this format's portable file
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore", DeprecationWarning)
             traced = torch.jit.trace(actor, example)
-        torchscript = stem.with_suffix(".pt")
-        traced.save(str(torchscript))
-        onnx_path = stem.with_suffix(".onnx")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)  # the dynamo exporter needs onnxscript
+            torchscript = Path(f"{stem}.pt")
+            traced.save(str(torchscript))
+            onnx_path = Path(f"{stem}.onnx")
             torch.onnx.export(
                 actor, example, str(onnx_path), input_names=list(INPUT_NAMES), output_names=[OUTPUT_NAME],
                 dynamic_axes={name: {0: "agents"} for name in (*INPUT_NAMES, OUTPUT_NAME)},
@@ -107,6 +118,6 @@ def export_actor(actor: Actor, path: str | Path, metadata: PolicyMetadata) -> Ex
         "torchscript": {"name": torchscript.name, "sha256": file_sha256(torchscript)},
         "onnx": {"name": onnx_path.name, "sha256": file_sha256(onnx_path)},
     }
-    sidecar = stem.with_suffix(".json")
+    sidecar = Path(f"{stem}.json")
     sidecar.write_text(json.dumps(metadata.to_dict(files), indent=2, sort_keys=True) + "\n")
     return ExportedFiles(torchscript, onnx_path, sidecar)

@@ -99,10 +99,14 @@ class ExportedPolicy:
 
     @staticmethod
     def _load_torchscript(model_path: Path):
+        import warnings
+
         import torch
 
         try:
-            module = torch.jit.load(str(model_path), map_location="cpu").eval()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # torch >= 2.10 deprecates TorchScript
+                module = torch.jit.load(str(model_path), map_location="cpu").eval()
         except Exception as error:  # torch raises RuntimeError or ValueError depending on the damage
             raise PolicyFileError(f"{model_path}: not a TorchScript module ({error.__class__.__name__})") from None
 
