@@ -4,6 +4,8 @@ on a virtual Crazyflie the true position is checked too."""
 
 from __future__ import annotations
 
+import math
+import statistics
 import time
 
 import pytest
@@ -80,17 +82,28 @@ def test_velocity_streaming_flight(link, wait_until, rig):
     start, hover = take_off(link, wait_until)
     before = link.telemetry().position
     velocity = (0.3, -0.2, 0.0)
+    speeds = []
+
+    def moved():
+        return [b - a for a, b in zip(before, link.telemetry().position)]
+
+    # Stream until 0.4 m flown rather than for a fixed time: a starved simulator loses simulated time.
     with PeriodicSender([PeriodicTask("velocity", 0.02, lambda: link.send_velocity(velocity))]) as sender:
-        time.sleep(1.5)
-    assert not sender.errors and sender.tasks[0].runs >= 60
-    moved = [b - a for a, b in zip(before, link.telemetry().position)]
-    assert 0.25 < moved[0] < 0.6 and -0.45 < moved[1] < -0.15, f"moved {moved} under {velocity} m/s for 1.5 s"
-    assert abs(moved[2]) < 0.1
+        deadline = time.monotonic() + 8.0
+        while math.hypot(*moved()[:2]) < 0.4 and time.monotonic() < deadline:
+            speeds.append(math.hypot(*link.telemetry().velocity[:2]))
+            time.sleep(0.02)
+    assert not sender.errors
+    dx, dy, dz = moved()
+    assert math.hypot(dx, dy) >= 0.4, f"moved only {(dx, dy, dz)} under {velocity} m/s in 8 s"
+    heading_error = abs(math.degrees(math.atan2(dy, dx) - math.atan2(velocity[1], velocity[0])))
+    assert heading_error < 15, f"moved {(dx, dy)}, commanded {velocity[:2]}: {heading_error:.0f} deg off"
+    assert abs(dz) < 0.1
+    cruise = sorted(speeds)[len(speeds) // 2:]  # the faster half: past the acceleration
+    assert abs(statistics.median(cruise) - math.hypot(*velocity[:2])) < 0.08, f"logged speeds {cruise}"
 
     with PeriodicSender([PeriodicTask("hold", 0.02, lambda: link.send_velocity((0.0, 0.0, 0.0)))]):
-        time.sleep(0.8)
-    speed = sum(v * v for v in link.telemetry().velocity) ** 0.5
-    assert speed < 0.1, f"still moving at {speed:.2f} m/s after a zero-velocity hold"
+        wait_until(link, lambda t: math.hypot(*t.velocity) < 0.1, 3.0, "stopped by a zero-velocity hold")
 
     # The high-level land after streaming only works if the backend released the CRTP priority.
     here = link.telemetry().position
