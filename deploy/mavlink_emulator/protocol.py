@@ -16,6 +16,7 @@ The rules a ground station must respect are PX4's (v1.14-v1.16 docs):
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from dataclasses import dataclass, field
@@ -113,7 +114,7 @@ class Px4Autopilot:
         self.stream_start_t: float | None = None
         self.hold_position: np.ndarray | None = None
         self.takeoff_target_z: float | None = None
-        self.status_text: list[str] = []
+        self.status_text: collections.deque[str] = collections.deque(maxlen=100)  # the latest STATUSTEXTs
         # Message id -> interval in seconds; SET_MESSAGE_INTERVAL changes it.
         self.intervals = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,

@@ -804,7 +804,7 @@ class MavlinkLink:
                 sent = self._timesync_sent.pop(msg.ts1, None)
                 if sent is not None:
                     s.latency_ms = (now - sent) * 1000.0 / 2.0
-        if kind == "COMMAND_ACK":
+        if kind == "COMMAND_ACK" and msg.target_system in (0, self._gcs_system):  # not another GCS's answer
             with self._ack_cond:
                 self._acks[msg.command] = msg.result
                 self._ack_cond.notify_all()
