@@ -83,7 +83,8 @@ def test_typed_topics_decode_to_the_values_written(flight_log, mission):
     assert ids == ["target/0", "target/1", "target/2", "obstacle/0", "obstacle/1", "geofence", "links"]
     assert len(scene[0].data.entities[5].lines[0].points) == 24  # the 12 edges of the geofence box
     links = scene[0].data.entities[6].lines[0]
-    assert len(links.points) == 3 and sorted(links.indices) == [0, 0, 1, 1, 2, 2]  # 3 agents, all in range
+    pairs = list(zip(links.indices[0::2], links.indices[1::2]))  # at the start: cf1-cf2 and cf2-cf3 in range
+    assert pairs == [(0, 1), (1, 2)] and len(links.points) == 3  # each agent's point once, indexed
     written_means = [m for topic, _, m in records if topic == topics.gp_mean_topic("cf2")]
     assert len(means) == len(written_means)
     grid = means[-1].data
