@@ -6,7 +6,7 @@ can be read from /proc and the client's work does not count against it. Load com
 sockets (cheap for the client) shaped like the issue's scale test: per Crazyflie, extpose at 100 Hz,
 setpoints at 50 Hz, one 100 Hz log block and cflib's 10 Hz ping.
 
-    .venv/bin/python bench/bench_virtual.py [--count 10] [--seconds 20] [--skip-connect]
+    .venv/bin/python bench/bench_virtual.py [--count 10] [--seconds 20] [--skip-connect] [--cflib-scale 60]
 
 Figures on a shared machine are noisy; the ratios (per Crazyflie, against one Crazyflie) matter more.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import selectors
 import socket
 import statistics
 import struct
@@ -57,7 +58,7 @@ class SwarmProcess:
         self.base = free_base_port(count)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "cfswarm", "virtual-swarm", "--count", str(count), "--base-port", str(self.base)],
-            stdout=subprocess.PIPE, text=True)
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         for _ in range(count):
             if not self.proc.stdout.readline():
                 raise RuntimeError("virtual-swarm exited before it was ready")
@@ -127,36 +128,31 @@ def sustained_rate(address, seconds: float = 3.0, window: int = 16) -> tuple[flo
 
 
 def scale_load(swarm: SwarmProcess, seconds: float) -> dict:
-    """The issue's per-Crazyflie load on every Crazyflie; returns CPU and what came back."""
-    stop = threading.Event()
-    counts = {"log": 0, "echo": 0}
-    lock = threading.Lock()
+    """The issue's per-Crazyflie load on every Crazyflie from one selector thread; CPU and what came back."""
     socks = [client_socket(a) for a in swarm.addresses]
-    for s in socks:  # one 100 Hz log block of 6 floats (stateEstimate.x.. and kalman.varP*)
+    selector = selectors.DefaultSelector()
+    for s in socks:  # one 100 Hz log block of 6 floats (the first six TOC entries)
+        s.setblocking(False)
+        selector.register(s, selectors.EVENT_READ)
         s.send(bytes((0x5D, 5)))
-        items = b"".join(struct.pack("<BH", 0x77, i) for i in range(6))
-        s.send(bytes((0x5D, 6, 1)) + items)
+        s.send(bytes((0x5D, 6, 1)) + b"".join(struct.pack("<BH", 0x77, i) for i in range(6)))
         s.send(bytes((0x5D, 3, 1, 1)))
-
-    def receiver(s):
-        s.settimeout(0.2)
-        while not stop.is_set():
-            try:
-                data = s.recv(64)
-            except (socket.timeout, OSError):
-                continue
-            with lock:
-                if data[0] >> 4 == 5 and data[0] & 3 == 2:
-                    counts["log"] += 1
-                elif data[0] >> 4 == 15:
-                    counts["echo"] += 1
-
-    def sender():
-        extpose = struct.pack("<BB7f", 0x6D, 8, 0, 0, 0, 0, 0, 0, 1)
-        hover = struct.pack("<BBffff", 0x7C, 10, 0, 0, 0, 0.0)  # z 0: stays on the ground, cheap or not
-        tick = 0
-        next_t = time.perf_counter()
-        while not stop.is_set():
+    extpose = struct.pack("<BB7f", 0x6D, 8, 0, 0, 0, 0, 0, 0, 1)
+    hover = struct.pack("<BBffff", 0x7C, 10, 0, 0, 0, 0.0)
+    counts = {"log": 0, "echo": 0}
+    marks = {}
+    tick = 0
+    t_start = time.perf_counter()
+    next_send = t_start
+    t_measure, t_end = t_start + 1.0, t_start + 1.0 + seconds
+    while True:
+        now = time.perf_counter()
+        if "start" not in marks and now >= t_measure:
+            marks["start"] = (swarm.cpu_seconds(), now, dict(counts))
+        if now >= t_end:
+            marks["end"] = (swarm.cpu_seconds(), now, dict(counts))
+            break
+        if now >= next_send:
             for s in socks:
                 s.send(extpose)
                 if tick % 2 == 0:
@@ -164,29 +160,82 @@ def scale_load(swarm: SwarmProcess, seconds: float) -> dict:
                 if tick % 10 == 0:
                     s.send(struct.pack("<BBd", 0xFC, 0, time.time()))
             tick += 1
+            next_send += 0.01
+        for key, _ in selector.select(max(0.0, next_send - time.perf_counter())):
+            while True:
+                try:
+                    data = key.fileobj.recv(64)
+                except BlockingIOError:
+                    break
+                if data[0] >> 4 == 5 and data[0] & 3 == 2:
+                    counts["log"] += 1
+                elif data[0] >> 4 == 15:
+                    counts["echo"] += 1
+    for s in socks:
+        s.close()
+    (cpu0, wall0, c0), (cpu1, wall1, c1) = marks["start"], marks["end"]
+    wall = wall1 - wall0
+    return {"cpu_fraction": (cpu1 - cpu0) / wall, "log_hz_per_cf": (c1["log"] - c0["log"]) / wall / swarm.count,
+            "echo_hz_per_cf": (c1["echo"] - c0["echo"]) / wall / swarm.count}
+
+
+def cflib_scale(swarm: SwarmProcess, seconds: float) -> dict:
+    """The issue's acceptance load through unmodified cflib, all links from this one client process."""
+    import cflib.crtp
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.log import LogConfig
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+    cflib.crtp.init_drivers()
+    links = [SyncCrazyflie(f"udp://{h}:{p}", cf=Crazyflie(rw_cache=tempfile.mkdtemp())) for h, p in swarm.addresses]
+    openers = [threading.Thread(target=lambda s=s: (s.open_link(), s.wait_for_params())) for s in links]
+    for t in openers:
+        t.start()
+    for t in openers:
+        t.join(60)
+    counts = [0] * len(links)
+    for i, scf in enumerate(links):
+        config = LogConfig(f"pose{i}", 10)
+        for name in ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "pm.vbat", "supervisor.info"):
+            config.add_variable(name)
+        config.data_received_cb.add_callback(lambda ts, data, conf, i=i: counts.__setitem__(i, counts[i] + 1))
+        scf.cf.log.add_config(config)
+        config.start()
+    stop = threading.Event()
+
+    def stream():
+        tick, next_t = 0, time.perf_counter()
+        while not stop.is_set():
+            for scf in links:
+                scf.cf.extpos.send_extpose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+                if tick % 2 == 0:
+                    scf.cf.commander.send_velocity_world_setpoint(0.0, 0.0, 0.0, 0.0)
+            tick += 1
             next_t += 0.01
             time.sleep(max(0.0, next_t - time.perf_counter()))
 
-    threads = [threading.Thread(target=receiver, args=(s,), daemon=True) for s in socks]
-    threads.append(threading.Thread(target=sender, daemon=True))
-    for t in threads:
-        t.start()
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
     time.sleep(1.0)
-    cpu0, wall0 = swarm.cpu_seconds(), time.perf_counter()
-    with lock:
-        log0, echo0 = counts["log"], counts["echo"]
+    cpu0, wall0, counts0 = swarm.cpu_seconds(), time.perf_counter(), list(counts)
     time.sleep(seconds)
-    cpu1, wall1 = swarm.cpu_seconds(), time.perf_counter()
-    with lock:
-        log1, echo1 = counts["log"], counts["echo"]
+    cpu1, wall1, counts1 = swarm.cpu_seconds(), time.perf_counter(), list(counts)
+    # Every link still answers a request after the load: a param write, whose echo updates cflib's cache.
+    for i, scf in enumerate(links):
+        scf.cf.param.set_value("led.bitmask", i % 256)
+    deadline = time.monotonic() + 5.0
+    while not (ok := all(scf.cf.param.get_value("led.bitmask") == str(i % 256) for i, scf in enumerate(links))):
+        if time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     stop.set()
-    for t in threads:
-        t.join(1.0)
-    for s in socks:
-        s.close()
+    streamer.join(2)
+    for scf in links:
+        scf.close_link()
     wall = wall1 - wall0
-    return {"cpu_fraction": (cpu1 - cpu0) / wall, "log_hz_per_cf": (log1 - log0) / wall / swarm.count,
-            "echo_hz_per_cf": (echo1 - echo0) / wall / swarm.count}
+    rates = [(b - a) / wall for a, b in zip(counts0, counts1)]
+    return {"cpu_fraction": (cpu1 - cpu0) / wall, "min_log_hz": min(rates), "max_log_hz": max(rates),
+            "requests_ok": ok}
 
 
 def connection_times(swarm: SwarmProcess, count: int) -> tuple[float, float]:
@@ -217,6 +266,8 @@ def main() -> int:
     parser.add_argument("--count", type=int, default=10)
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--skip-connect", action="store_true")
+    parser.add_argument("--cflib-scale", type=float, default=0.0, metavar="SECONDS",
+                        help="also run the acceptance load through real cflib for SECONDS (the issue: 60)")
     args = parser.parse_args()
 
     one = SwarmProcess(1)
@@ -241,6 +292,8 @@ def main() -> int:
         scaled = scale_load(many, args.seconds)
         if not args.skip_connect:
             cn_uncached, cn_cached = connection_times(many, args.count)
+        if args.cflib_scale:
+            through_cflib = cflib_scale(many, args.cflib_scale)
     finally:
         many.close()
     per_cf = scaled["cpu_fraction"] / args.count
@@ -252,6 +305,11 @@ def main() -> int:
         print(f"cflib connect to fully connected, 1 CF:   uncached {c1_uncached:.3f} s, cached {c1_cached:.3f} s")
         print(f"cflib connect, {args.count} CFs in parallel:     uncached {cn_uncached:.3f} s "
               f"({cn_uncached / args.count:.3f} s per CF), cached {cn_cached:.3f} s ({cn_cached / args.count:.3f} s per CF)")
+    if args.cflib_scale:
+        print(f"cflib acceptance load, {args.count} CFs, {args.cflib_scale:.0f} s: swarm process "
+              f"{through_cflib['cpu_fraction'] * 100:.1f} % of a core, log {through_cflib['min_log_hz']:.1f}.."
+              f"{through_cflib['max_log_hz']:.1f} Hz per CF, requests after the load "
+              f"{'all answered' if through_cflib['requests_ok'] else 'NOT ALL ANSWERED'}")
     return 0
 
 

@@ -71,23 +71,26 @@ class LinkStats:
 
 
 class VirtualCrazyflie:
+    """One Crazyflie 2.1 as its firmware and radio look to cflib; `index` is its row in the swarm's arrays."""
+
     def __init__(self, index: int, name: str, sock: socket.socket, physics: SwarmPhysics,
                  estimator: SwarmEstimator, faults: FaultConfig | None = None, seed: int = 0,
-                 protocol_version: int = platform.PROTOCOL_VERSION, require_arming: bool = False,
-                 clock=None):
+                 protocol_version: int = platform.PROTOCOL_VERSION, require_arming: bool = False):
         self.index = index
         self.name = name
         self.sock = sock
+        host, port = sock.getsockname()[:2]
+        self.uri = f"udp://{host}:{port}"
         self.physics = physics
         self.estimator = estimator
         self.protocol_version = protocol_version
-        self._clock = clock or time.monotonic
         self._rng = random.Random(seed)
         self._faults = faults or FaultConfig()
         self.stats = LinkStats()
         self._uplink = DelayLine(self._rng)
         self._downlink = DelayLine(self._rng)
         self._pending_calls: collections.deque = collections.deque()  # run on the loop thread
+        self.deadline = 0.0  # when `service` is next needed; the loop reads it
         start = tuple(float(v) for v in physics.position[index])
         self.params = ParamStore(variables.param_toc(start), on_change=self._param_changed)
         self.param_service = ParamService(self.params)
@@ -99,15 +102,10 @@ class VirtualCrazyflie:
         self.sessions: dict[tuple[str, int], Session] = {}
         self._warned: set[str] = set()
         self._port_handlers = self._port_table()
-        self._boot(self._clock())
+        self._boot(time.monotonic())
         self.set_faults(self._faults)
 
     # public API ---------------------------------------------------------------------------
-    @property
-    def uri(self) -> str:
-        host, port = self.sock.getsockname()[:2]
-        return f"udp://{host}:{port}"
-
     @property
     def faults(self) -> FaultConfig:
         return self._faults
@@ -120,12 +118,12 @@ class VirtualCrazyflie:
 
     def reboot(self) -> None:
         """Restart the firmware: params to defaults (plus stored ones), no log blocks, motors off; socket kept."""
-        self._pending_calls.append(lambda now: self._boot(now))
+        self.call_soon(self._boot)
 
     def set_param(self, full_name: str, value: float) -> None:
         """Change a param as the firmware itself would, pushing VALUE_UPDATED to every client."""
         ident = self.params.toc.ident(full_name)
-        self._pending_calls.append(lambda now: self._firmware_sets_param(ident, value))
+        self.call_soon(lambda now: self._firmware_sets_param(ident, value))
 
     @property
     def true_position(self) -> tuple[float, float, float]:
@@ -451,7 +449,7 @@ class VirtualCrazyflie:
             return
         data = pk.encode()
         if faults.downlink_latency_ms or faults.downlink_jitter_ms or len(self._downlink):
-            self._downlink.push((data, address), self._clock(), faults.downlink_latency_ms, faults.downlink_jitter_ms)
+            self._downlink.push((data, address), time.monotonic(), faults.downlink_latency_ms, faults.downlink_jitter_ms)
         else:
             self._send_raw(data, address)
 
@@ -467,14 +465,21 @@ class VirtualCrazyflie:
             logger.debug("%s: sendto %s: %s", self.name, address, exc)
 
     # the loop's hooks -----------------------------------------------------------------------
-    def service(self, now: float) -> None:
+    def service(self, now: float, horizon: float | None = None) -> None:
+        """Delay lines, log timers and session expiry due by `horizon` (default now); refresh `deadline`.
+
+        The loop passes a horizon slightly ahead so that timers falling due within a millisecond of each
+        other are served in one turn instead of one wake-up each.
+        """
+        horizon = now if horizon is None else horizon
         while self._pending_calls:
             self._pending_calls.popleft()(now)
-        for data, address in self._uplink.pop_due(now):
+        for data, address in self._uplink.pop_due(horizon):
             self._dispatch(data, address, now)
-        for data, address in self._downlink.pop_due(now):
+        for data, address in self._downlink.pop_due(horizon):
             self._send_raw(data, address)
         uptime_ms = int((now - self.boot_time) * 1000)
+        deadline = math.inf
         for address, session in list(self.sessions.items()):
             if now - session.last_rx > SESSION_TIMEOUT_S:
                 # F logRunBlock: not connected -> logReset(); crtpReset().
@@ -483,19 +488,20 @@ class VirtualCrazyflie:
                 self.stats.sessions_expired += 1
                 continue
             if session.log.blocks:
-                for pk in session.log.due_packets(now, uptime_ms):
+                for pk in session.log.due_packets(horizon, uptime_ms):
                     self._send(pk, address)
-
-    def next_deadline(self) -> float:
-        deadlines = [s.log.next_due() for s in self.sessions.values()]
-        deadlines += [s.last_rx + SESSION_TIMEOUT_S for s in self.sessions.values()]
+                deadline = min(deadline, session.log.next_due())
+            deadline = min(deadline, session.last_rx + SESSION_TIMEOUT_S)
         for line in (self._uplink, self._downlink):
             due = line.next_due()
             if due is not None:
-                deadlines.append(due)
-        if self._pending_calls:
-            deadlines.append(0.0)
-        return min(deadlines, default=math.inf)
+                deadline = min(deadline, due)
+        self.deadline = deadline
+
+    def call_soon(self, function) -> None:
+        """Run function(now) on the loop thread at its next turn (the caller wakes the loop)."""
+        self._pending_calls.append(function)
+        self.deadline = 0.0
 
     def control_step(self, now: float) -> None:
         """Before a physics step: arbitrate setpoints, run the watchdogs, write this vehicle's targets."""

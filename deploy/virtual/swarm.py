@@ -29,6 +29,8 @@ logger = logging.getLogger(__name__)
 
 MAX_CATCH_UP_STEPS = 5
 CATCH_UP_BUDGET_S = 0.002
+# Timers due within this much of a turn are served in that turn (epoll waits in whole milliseconds anyway).
+TIMER_SLACK_S = 0.001
 GRID_SPACING_M = 0.5
 
 
@@ -159,25 +161,25 @@ class VirtualSwarm:
         """Faults for one Crazyflie, or for all when index is None."""
         for cf in self.crazyflies if index is None else [self.crazyflies[index]]:
             cf.set_faults(faults)
-        self._wake()
 
     # the loop -------------------------------------------------------------------------
     def _run(self) -> None:
         clock = time.monotonic
         next_step = clock()
         while not self._stopping.is_set():
+            deadline = min(next_step, min(cf.deadline for cf in self.crazyflies))
+            events = self._selector.select(max(0.0, deadline - clock()))
             now = clock()
-            deadline = next_step
-            for cf in self.crazyflies:
-                deadline = min(deadline, cf.next_deadline())
-            for key, _ in self._selector.select(max(0.0, deadline - now)):
+            for key, _ in events:
                 if key.data is None:
                     self._drain_wake()
                     continue
-                self._guarded(key.data.on_readable, clock())
-            now = clock()
+                self._guarded(key.data.on_readable, now)
+                key.data.deadline = now  # what it received may have started timers
+            horizon = now + TIMER_SLACK_S
             for cf in self.crazyflies:
-                self._guarded(cf.service, now)
+                if cf.deadline <= horizon:
+                    self._guarded(cf.service, now, horizon)
             if now >= next_step:
                 # Catch up a few cheap steps at once, but go back to the sockets after a slow one:
                 # a request waits at most one physics step, however far behind physics is.
@@ -190,10 +192,10 @@ class VirtualSwarm:
                     self.physics_overruns += 1
                     next_step = now
 
-    def _guarded(self, function, now: float) -> None:
+    def _guarded(self, function, *args) -> None:
         """One vehicle's bug must not stop the loop that serves all of them."""
         try:
-            function(now)
+            function(*args)
         except Exception:  # noqa: BLE001 - logged, counted, and the loop goes on
             self.loop_errors += 1
             logger.exception("virtual swarm: error in %s", getattr(function, "__qualname__", function))

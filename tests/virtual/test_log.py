@@ -92,7 +92,9 @@ def test_data_layout_timestamp_fetch_conversion_and_stop(raw, swarm):
     vbat, mv, z_mm = struct.unpack_from("<eHh", packets[-1], 4)
     assert abs(vbat - vcf.battery_voltage) < 0.01 and abs(mv - vcf.battery_voltage * 1000) < 5 and z_mm == 0
     stamps = [p[1] | p[2] << 8 | p[3] << 16 for p in packets]
-    assert all(15 <= b - a <= 60 for a, b in zip(stamps, stamps[1:]))
+    # On the 20 ms grid on average; a late loop turn catches up on the next one (F's timer jitters too).
+    assert 15 <= (stamps[-1] - stamps[0]) / (len(stamps) - 1) <= 30, stamps
+    assert all(0 <= b - a <= 60 for a, b in zip(stamps, stamps[1:])), stamps
     assert raw.request(5, 1, bytes((STOP, 3))) == bytes((STOP, 3, 0))
     raw.receive(0.1)
     while raw.receive(0.1):
