@@ -33,6 +33,8 @@ def run(args: argparse.Namespace) -> int:
     if args.verify:
         if report.divergence is not None:
             print(f"NOT identical: {report.divergence}")
+            if report.policy_changed:
+                print(f"note: the policy's code changed since the flight ({report.policy_changed})")
             status = 1
         elif not report.identical:
             print(f"nothing to compare: the log holds no {[t for t, n in report.compared.items() if not n]}")

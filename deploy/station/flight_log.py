@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from cfswarm.deploy.station.loop import Station, TickOutput
 
 OPERATOR_SOURCE = "operator"
+POLICY_SOURCE = "policy"  # an event at the start: runner.policy_fingerprint of the policy that flew
 TELEMETRY_PERIOD_NS = 100_000_000
 
 

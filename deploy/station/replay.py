@@ -22,11 +22,11 @@ from cfswarm.deploy.config import ConfigError, parse_config
 from cfswarm.deploy.recording import topics
 from cfswarm.deploy.recording.reader import FlightLog, FlightLogError, decode_json
 from cfswarm.deploy.recording.recorder import encode_json
-from cfswarm.deploy.station.flight_log import OPERATOR_SOURCE, gp_state_dict, setpoint_dict
+from cfswarm.deploy.station.flight_log import OPERATOR_SOURCE, POLICY_SOURCE, gp_state_dict, setpoint_dict
 from cfswarm.deploy.station.inputs import Operator, TickInput, VehicleStatus
 from cfswarm.deploy.station.loop import Seeds, Station, TickOutput
 from cfswarm.deploy.station.planner import StepTiming
-from cfswarm.deploy.station.runner import make_policy
+from cfswarm.deploy.station.runner import make_policy, policy_fingerprint
 from cfswarm.mocap.frame import frame_from_dict
 
 INPUT_TOPICS = (topics.TRACKER, topics.MOCAP_FRAME, topics.TELEMETRY, topics.EVENTS)
@@ -63,6 +63,7 @@ class ReplayReport:
     log_span_s: float = 0.0
     wall_s: float = 0.0
     truncated_tail: bool = False  # the log's last tick was cut short (a recovered log): not compared
+    policy_changed: str | None = None  # "flown: X, now: Y" when the policy's code differs from the flight's
 
     @property
     def speed(self) -> float:
@@ -171,6 +172,10 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
         except FlightLogError as error:
             raise ReplayError(str(error)) from None
     station = Station(cfg, policy, seeds, spec, step_timings=_step_timings(path, by_time))
+    flown = [e.message for messages in by_time.values() for e in messages.get(topics.EVENTS, ())
+             if e.name == POLICY_SOURCE]
+    if flown and flown[0] != policy_fingerprint(policy):
+        report.policy_changed = f"flown: {flown[0]}, now: {policy_fingerprint(policy)}"
     names = station.names
     vehicles = [VehicleStatus(link_up=False) for _ in names]
     operator = Operator.NONE

@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import hashlib
+import inspect
+import json
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,6 +23,7 @@ from typing import Callable
 
 from cfswarm.deploy.config import FlightConfig, config_to_dict
 from cfswarm.deploy.radio.base import LinkError
+from cfswarm.deploy.station.flight_log import POLICY_SOURCE
 from cfswarm.deploy.station.inputs import Operator, TickInput, VehicleStatus
 from cfswarm.deploy.station.loop import Seeds, Station, TickOutput
 from cfswarm.deploy.station.phases import PreflightReport, preflight_checks
@@ -31,6 +36,7 @@ PREFLIGHT_TIMEOUT_S = 10.0
 FRAME_WAIT_S = 0.02
 # After the last agent landed nothing more can happen; a flight that never gets there is ended by this.
 OVERRUN_S = 30.0
+SWITCH_INTERVAL_S = 0.0005
 
 
 class FlightAborted(RuntimeError):
@@ -100,6 +106,17 @@ def make_policy(cfg: FlightConfig, seed: int):
 
     policy = load_policy(cfg.mission.policy)  # PolicyFileError / PolicyMismatchError name the problem
     return policy, policy.spec
+
+
+def policy_fingerprint(policy) -> str:
+    """What pins down a policy's behaviour: an exported policy's metadata (which carries its files'
+    hashes), or a baseline's source code. Logged, so a replay can tell a changed policy from a bug."""
+    metadata = getattr(policy, "metadata", None)
+    if metadata:
+        text = json.dumps(metadata, sort_keys=True, default=str)
+    else:
+        text = inspect.getsource(sys.modules[type(policy).__module__])
+    return f"{policy.name} sha256:{hashlib.sha256(text.encode()).hexdigest()[:16]}"
 
 
 def mocap_source(cfg: FlightConfig):
@@ -216,8 +233,13 @@ def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None
             run = RunInfo(config=config_to_dict(cfg), seeds=seeds.as_dict(), mode=mode, config_text=config_text)
             recorder = stack.enter_context(Recorder(log_path, run))
             station_recorder = StationRecorder(recorder, cfg)
+            station_recorder.event(time.monotonic_ns(), policy_fingerprint(policy), POLICY_SOURCE)
         station = Station(cfg, policy, seeds, spec, links, station_recorder)
         stack.callback(station.close)
+        # The policy worker holds the GIL in its Python-level stretches; a short switch interval keeps the
+        # loop thread from waiting the default 5 ms each time it needs the GIL back.
+        stack.callback(sys.setswitchinterval, sys.getswitchinterval())
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         with OperatorSignals() as signals, StatusView(cfg, enabled=show_view) as view:
             try:
                 summary.ticks = run_loop(station, links, mocap, view, signals, on_tick)

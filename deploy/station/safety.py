@@ -88,24 +88,23 @@ def separation_barrier(
 
     The approach speed along the line to a neighbour at horizontal distance d may be at most
     (d - min_separation) / horizon: positive far out, zero on the boundary, negative (pushing apart)
-    inside it. Agents are taken one after another against the others' positions.
+    inside it. Only pairs close enough for the limit to matter are visited (the distances of all pairs
+    are taken at once); agents are taken one after another against the others' positions.
     """
     out = velocity_xy.copy()
     limited = np.zeros(len(out), dtype=bool)
-    for i in np.flatnonzero(commanded):
-        for j in np.flatnonzero(airborne):
-            if i == j:
-                continue
-            delta = positions[j, :2] - positions[i, :2]
-            distance = float(np.hypot(delta[0], delta[1]))
-            if distance >= min_separation_m + BARRIER_HORIZON_S * np.linalg.norm(out[i]) or distance == 0.0:
-                continue
-            towards = delta / distance
-            allowed = (distance - min_separation_m) / BARRIER_HORIZON_S
-            approach = float(out[i] @ towards)
-            if approach > allowed:
-                out[i] = out[i] - (approach - allowed) * towards
-                limited[i] = True
+    delta = positions[None, :, :2] - positions[:, None, :2]  # [i, j] = x_j - x_i
+    distance = np.hypot(delta[..., 0], delta[..., 1])
+    reach = min_separation_m + BARRIER_HORIZON_S * np.linalg.norm(out, axis=1)
+    with np.errstate(invalid="ignore"):  # an agent without a position (NaN) constrains nobody
+        close = (distance < reach[:, None]) & (distance > 0.0) & commanded[:, None] & airborne[None, :]
+    for i, j in zip(*np.nonzero(close)):
+        towards = delta[i, j] / distance[i, j]
+        allowed = (distance[i, j] - min_separation_m) / BARRIER_HORIZON_S
+        approach = float(out[i] @ towards)
+        if approach > allowed:
+            out[i] = out[i] - (approach - allowed) * towards
+            limited[i] = True
     return out, limited
 
 
