@@ -5,28 +5,36 @@ emulator, which must run in a separate process (libmotioncapture's `connect` hol
 them. A seqlock keeps a reader from ever seeing a half-written frame without blocking the writer.
 
 Layout of the block: u64 sequence, u32 body count, u32 pad, then per body a 32-byte UTF-8 name,
-7 float64 (x, y, z, qx, qy, qz, qw) and one float64 used as the tracked flag.
+7 float64 (x, y, z, qx, qy, qz, qw) and one float64 used as the tracked flag. Access goes through
+struct.pack_into/unpack_from, which hold no export of the buffer, so close() always succeeds.
 """
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
 from multiprocessing import resource_tracker, shared_memory
 
-import numpy as np
-
 from cfswarm.mocap.frame import BodyPose
 
-_HEADER = 16
+_HEADER = struct.Struct("<QI4x")
+_SEQUENCE = struct.Struct("<Q")
 _NAME = 32
-_VALUES = 8
-_RECORD = _NAME + 8 * _VALUES
+_VALUES = struct.Struct("<8d")
+_RECORD = _NAME + _VALUES.size
+# A reader retries while the writer is mid-update; on a loaded machine it can lose the CPU for a
+# long while between two attempts, so it gives up only after both this many attempts and its timeout.
+_MIN_ATTEMPTS = 1000
 
 
 def _block_size(count: int) -> int:
-    return _HEADER + count * _RECORD
+    return _HEADER.size + count * _RECORD
+
+
+def _values_offset(index: int) -> int:
+    return _HEADER.size + index * _RECORD + _NAME
 
 
 @dataclass
@@ -46,14 +54,11 @@ class TruthBoard:
             if len(name.encode()) > _NAME:
                 raise ValueError(f"body name {name!r} is longer than {_NAME} bytes; choose a shorter name")
         shm = shared_memory.SharedMemory(name=block_name, create=True, size=_block_size(len(names)))
-        buf = shm.buf
-        buf[:_block_size(len(names))] = bytes(_block_size(len(names)))
-        np.frombuffer(buf, dtype=np.uint32, count=1, offset=8)[0] = len(names)
+        _HEADER.pack_into(shm.buf, 0, 0, len(names))
         for i, name in enumerate(names):
-            start = _HEADER + i * _RECORD
-            buf[start:start + _NAME] = name.encode().ljust(_NAME, b"\0")
-            values = cls._values_view(buf, i)
-            values[:] = (0, 0, 0, 0, 0, 0, 1, 0)
+            start = _HEADER.size + i * _RECORD
+            shm.buf[start:start + _NAME] = name.encode().ljust(_NAME, b"\0")
+            _VALUES.pack_into(shm.buf, _values_offset(i), 0, 0, 0, 0, 0, 0, 1, 0)
         return cls(shm, tuple(names), owner=True)
 
     @classmethod
@@ -62,10 +67,10 @@ class TruthBoard:
         # Before Python 3.13 an attaching process registers the block with its resource tracker,
         # which unlinks it when that process exits, under the owner's feet.
         resource_tracker.unregister(shm._name, "shared_memory")  # noqa: SLF001
-        count = int(np.frombuffer(shm.buf, dtype=np.uint32, count=1, offset=8)[0])
+        _, count = _HEADER.unpack_from(shm.buf, 0)
         names = []
         for i in range(count):
-            start = _HEADER + i * _RECORD
+            start = _HEADER.size + i * _RECORD
             names.append(bytes(shm.buf[start:start + _NAME]).rstrip(b"\0").decode())
         return cls(shm, tuple(names), owner=False)
 
@@ -73,39 +78,43 @@ class TruthBoard:
     def block_name(self) -> str:
         return self.shm.name
 
-    @staticmethod
-    def _values_view(buf, index: int) -> np.ndarray:
-        return np.frombuffer(buf, dtype=np.float64, count=_VALUES, offset=_HEADER + index * _RECORD + _NAME)
-
-    def _sequence(self) -> np.ndarray:
-        return np.frombuffer(self.shm.buf, dtype=np.uint64, count=1, offset=0)
+    def _sequence(self) -> int:
+        return _SEQUENCE.unpack_from(self.shm.buf, 0)[0]
 
     def write(self, poses: dict[str, BodyPose]) -> None:
         """Publish the poses of the named bodies; bodies not given keep their last pose."""
+        buf = self.shm.buf
         with self._write_lock:
-            seq = self._sequence()
-            seq[0] += 1  # odd: write in progress
+            sequence = self._sequence()
+            _SEQUENCE.pack_into(buf, 0, sequence + 1)  # odd: write in progress
             for i, name in enumerate(self.names):
                 pose = poses.get(name)
                 if pose is not None:
-                    self._values_view(self.shm.buf, i)[:] = (*pose.position, *pose.quaternion, float(pose.tracked))
-            seq[0] += 1
+                    _VALUES.pack_into(buf, _values_offset(i), *pose.position, *pose.quaternion, float(pose.tracked))
+            _SEQUENCE.pack_into(buf, 0, sequence + 2)
 
-    def read(self, timeout_s: float = 0.1) -> dict[str, BodyPose]:
+    def read(self, timeout_s: float = 1.0) -> dict[str, BodyPose]:
         """A consistent snapshot of every body; retries while the writer is mid-update."""
-        seq = self._sequence()
+        buf = self.shm.buf
         deadline = time.monotonic() + timeout_s
+        attempts = 0
         while True:
-            before = int(seq[0])
+            before = self._sequence()
             if before % 2 == 0:
-                rows = [self._values_view(self.shm.buf, i).copy() for i in range(len(self.names))]
-                if int(seq[0]) == before:
+                rows = [_VALUES.unpack_from(buf, _values_offset(i)) for i in range(len(self.names))]
+                if self._sequence() == before:
                     return {
-                        name: BodyPose(tuple(row[0:3]), tuple(row[3:7]), bool(row[7] > 0.5))
+                        name: BodyPose(tuple(row[0:3]), tuple(row[3:7]), row[7] > 0.5)
                         for name, row in zip(self.names, rows)
                     }
-            if time.monotonic() > deadline:
-                raise TimeoutError("truth board stayed mid-write; is the simulator writing it in a tight loop?")
+            attempts += 1
+            if attempts >= _MIN_ATTEMPTS and time.monotonic() > deadline:
+                raise TimeoutError(
+                    f"truth board {self.block_name} stayed mid-write for {timeout_s} s over {attempts} attempts; "
+                    "did its simulator die while writing?"
+                )
+            if before % 2:
+                time.sleep(0)  # let the writer finish
 
     def close(self) -> None:
         self.shm.close()

@@ -41,3 +41,30 @@ def test_frame_json_round_trip_is_bit_exact():
 
     frame = MocapFrame(123, {"cf1": BodyPose((0.1 + 0.2, 1 / 3, -2.5e-17), (0.0, 0.0, 0.0, 1.0), False)}, 7)
     assert frame_from_dict(json.loads(json.dumps(frame_to_dict(frame)))) == frame
+
+
+def test_reader_never_sees_a_half_written_pose_under_a_busy_writer():
+    import threading
+
+    board = TruthBoard.create(["a", "b"])
+    reader = TruthBoard.attach(board.block_name)
+    stop = threading.Event()
+
+    def write_forever():
+        k = 0.0
+        while not stop.is_set():
+            k += 1.0
+            board.write({"a": BodyPose((k, k, k)), "b": BodyPose((k, k, k))})
+
+    writer = threading.Thread(target=write_forever)
+    writer.start()
+    try:
+        for _ in range(2000):
+            poses = reader.read()
+            values = {*poses["a"].position, *poses["b"].position}
+            assert len(values) == 1, f"torn snapshot {poses}"
+    finally:
+        stop.set()
+        writer.join()
+        reader.close()
+        board.close()
