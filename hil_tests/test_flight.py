@@ -65,10 +65,14 @@ def test_high_level_takeoff_go_to_trajectory_and_land(link, rig, wait_until):
         time.sleep(0.02)
     closest_to_far = min(distance(position, far) for _, position in track)
     assert closest_to_far < 0.12, f"the trajectory never came within 12 cm of its far end {far}"
-    for t, position in track:  # every logged position lies near the planned path (lag allowed)
-        planned = [pieces[0].evaluate(s) if s < 1.5 else pieces[1].evaluate(s - 1.5)
-                   for s in (max(0.0, t - 0.3), t, min(3.0, t + 0.1))]
-        assert min(distance(position, p) for p in planned) < 0.12, f"at {t:.2f} s off the path: {position}"
+
+    def planned(t: float):
+        t = min(max(t, 0.0), 3.0)
+        return pieces[0].evaluate(t) if t < 1.5 else pieces[1].evaluate(t - 1.5)
+
+    for t, position in track:  # every logged position lies near the planned path, up to 0.5 s behind it
+        nearest = min(distance(position, planned(t - lag / 20)) for lag in range(-2, 11))
+        assert nearest < 0.1, f"at {t:.2f} s, {position} is {nearest:.3f} m off the planned path"
     wait_until(link, near(waypoint, 0.05), 1.0, "back at the trajectory's end")
 
     land(link, wait_until, start)
