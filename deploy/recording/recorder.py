@@ -5,10 +5,11 @@ protobuf and writes about 3x faster than the pure-Python `mcap` writer, and `flu
 chunk, which bounds what a killed process loses. JSON channels go through the same writer, so a flight
 is one file.
 
-The loop thread only appends to a bounded queue; a writer thread serializes JSON, hands messages to the
-MCAP writer and flushes the open chunk every `flush_interval_s`. When the queue is full the message is
-dropped and counted, and the writer puts a warning on `/events` once it catches up. A message must not be
-mutated after it is written: ownership passes to the recorder.
+The loop thread only appends to a bounded queue; a writer thread builds the messages it was handed as
+functions, serializes JSON, hands them to the MCAP writer and flushes the open chunk every
+`flush_interval_s`. When the queue is full the message is dropped and counted, and the writer puts a
+warning on `/events` once it catches up. A message must not be mutated after it is written: ownership
+passes to the recorder. Log times are the loop's clock (monotonic ns), like every stamp in the messages.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ log = logging.getLogger(__name__)
 
 # The writer thread hands the GIL back after this much work: while it holds the GIL the loop thread can
 # wait up to the interpreter's switch interval (5 ms) for it; a short sleep releases it at once.
-GIL_SLICE_S = 200e-6
+_GIL_SLICE_S = 200e-6
 
 RUN_METADATA = "cfswarm.run"
 CONFIG_METADATA = "cfswarm.config"
@@ -270,7 +271,7 @@ class Recorder:
             if item is not None:
                 route, last_t_ns, message = item
                 self._log(route, last_t_ns, message)
-                if time.perf_counter() - slice_start > GIL_SLICE_S:
+                if time.perf_counter() - slice_start > _GIL_SLICE_S:
                     time.sleep(0)
                     slice_start = time.perf_counter()
             if time.monotonic() >= next_flush:

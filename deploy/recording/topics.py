@@ -25,7 +25,6 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from foxglove.messages import (
     Color,
-    CubePrimitive,
     CylinderPrimitive,
     FrameTransform,
     FrameTransforms,
