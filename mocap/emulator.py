@@ -183,7 +183,7 @@ class NatNetEmulator:
                 self._sample(now)
                 next_frame += period
             while self.outbox and self.outbox[0][0] <= now:
-                self._send(self.outbox.popleft()[1])
+                self._send_frame(self.outbox.popleft()[1])
 
     def _serve_command(self) -> None:
         try:
@@ -214,7 +214,7 @@ class NatNetEmulator:
             self.live_occlusions.append((body, now, now + duration_s))
         elif verb == "garble":
             for datagram in args[0]:
-                self._send(datagram)
+                self._broadcast(datagram)
         elif verb == "stats":
             self.control.send({"frames_sent": self.frames_sent, "frame_number": self.frame_number,
                                "keepalive_clients": len(self.keepalive_clients)})
@@ -250,8 +250,12 @@ class NatNetEmulator:
             quaternion = tuple((Rotation.from_rotvec(rotvec) * Rotation.from_quat(pose.quaternion)).as_quat())
         return BodyPose(tuple(float(v) for v in position), tuple(float(v) for v in quaternion), pose.tracked)
 
-    def _send(self, packet: bytes) -> None:
+    def _send_frame(self, packet: bytes) -> None:
         self.frames_sent += 1
+        self._broadcast(packet)
+
+    def _broadcast(self, packet: bytes) -> None:
+        """To the data port, and to every command socket that keeps itself alive."""
         self.data_socket.sendto(packet, ("127.0.0.1", self.config.data_port))
         now = time.monotonic()
         for address, last_seen in list(self.keepalive_clients.items()):
