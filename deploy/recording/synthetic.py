@@ -116,8 +116,9 @@ class SyntheticFlight:
         if tick == int(m.ticks * 0.1):
             records.append((topics.EVENTS, t_ns, topics.event_message(t_ns, topics.EventLevel.INFO, "mission started")))
         if tick == int(m.ticks * 0.6):
-            text = f"{self.names[-1]} battery below warning level"
-            records.append((topics.EVENTS, t_ns, topics.event_message(t_ns, topics.EventLevel.WARNING, text, self.names[-1])))
+            last = self.names[-1]
+            warning = topics.event_message(t_ns, topics.EventLevel.WARNING, f"{last} battery below warning level", last)
+            records.append((topics.EVENTS, t_ns, warning))
         if tick == int(m.ticks * 0.85):
             records.append((topics.EVENTS, t_ns, topics.event_message(t_ns, topics.EventLevel.INFO, "landing")))
 
@@ -192,8 +193,9 @@ class SyntheticFlight:
         for i, n in enumerate(self.names):
             records.append((topics.gp_mean_topic(n), t_ns, topics.grid_message(t_ns, mean, PLACEMENT)))
             records.append((topics.gp_std_topic(n), t_ns, topics.grid_message(t_ns, std, PLACEMENT)))
+            battery_v = float(self._battery[i])
             telemetry = Telemetry(t_ns=t_ns, connected=True, position=tuple(self._position[i].tolist()),
-                                  battery_v=float(self._battery[i]), battery_level=int(np.clip((self._battery[i] - 3.0) / 1.2 * 100, 0, 100)),
+                                  battery_v=battery_v, battery_level=int(np.clip((battery_v - 3.0) / 1.2 * 100, 0, 100)),
                                   link_latency_ms=float(4.0 + abs(self._rng.normal(0, 1.5))))
             records.append((topics.TELEMETRY, t_ns, topics.telemetry_message(t_ns, n, telemetry)))
         return records
