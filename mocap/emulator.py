@@ -20,7 +20,6 @@ import select
 import socket
 import time
 from dataclasses import dataclass, field, replace
-from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection
 
 import numpy as np
@@ -265,12 +264,8 @@ class NatNetEmulator:
                 self.command_socket.sendto(packet, address)
 
 
-def _emulator_main(config: EmulatorConfig, truth_block: str, owner_tracks_block: bool, control: Connection) -> None:
+def _emulator_main(config: EmulatorConfig, truth_block: str, control: Connection) -> None:
     truth = TruthBoard.attach(truth_block)
-    if owner_tracks_block:
-        # A spawned child shares its parent's resource tracker, so attach() just dropped the owner's
-        # registration of the block; put it back, or the owner's unlink makes the tracker complain.
-        resource_tracker.register(truth.shm._name, "shared_memory")  # noqa: SLF001
     try:
         emulator = NatNetEmulator(config, truth, control)
     except Exception as error:  # noqa: BLE001 - reported to the parent, which raises it
@@ -296,14 +291,13 @@ class EmulatorProcess:
     def __init__(self, config: EmulatorConfig, truth: TruthBoard | str):
         self.config = config
         self.truth_block = truth if isinstance(truth, str) else truth.block_name
-        self._owner_tracks_block = isinstance(truth, TruthBoard) and truth.owner
         self._process: mp.process.BaseProcess | None = None
         self._control: Connection | None = None
 
     def start(self, timeout_s: float = 30.0) -> "EmulatorProcess":
         context = mp.get_context("spawn")
         parent_end, child_end = context.Pipe()
-        self._process = context.Process(target=_emulator_main, args=(self.config, self.truth_block, self._owner_tracks_block, child_end),
+        self._process = context.Process(target=_emulator_main, args=(self.config, self.truth_block, child_end),
                                         name=f"natnet-emulator:{self.config.command_port}", daemon=True)
         self._process.start()
         child_end.close()

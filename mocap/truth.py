@@ -119,4 +119,7 @@ class TruthBoard:
     def close(self) -> None:
         self.shm.close()
         if self.owner:
+            # A spawned child shares its parent's resource tracker, so its attach() dropped our
+            # registration; registering is idempotent, and unlink() expects one to remove.
+            resource_tracker.register(self.shm._name, "shared_memory")  # noqa: SLF001
             self.shm.unlink()
