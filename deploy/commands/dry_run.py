@@ -38,7 +38,11 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(error, file=sys.stderr)
         return 2
-    print(f"dry-run of {path} ({cfg.name}): {len(cfg.vehicles)} virtual Crazyflies, "
+    kinds = {"crazyflie": "Crazyflie", "mavlink": "MAVLink vehicle"}
+    counts = ", ".join(f"{sum(v.backend == b for v in cfg.vehicles)} virtual {kinds[b]}"
+                       f"{'s' if sum(v.backend == b for v in cfg.vehicles) > 1 else ''}"
+                       for b in kinds if any(v.backend == b for v in cfg.vehicles))
+    print(f"dry-run of {path} ({cfg.name}): {counts}, "
           f"{len(cfg.mission.targets)} targets, {len(cfg.mission.obstacles)} obstacles, "
           f"{cfg.policy_steps} policy steps of {cfg.workspace.policy_step_s:g} s, policy {cfg.mission.policy}")
     try:

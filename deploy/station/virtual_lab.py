@@ -1,8 +1,10 @@
-"""The dry-run's lab on loopback: virtual Crazyflies that unmodified cflib talks to over udp://, and a
-NatNet emulator (its own process) that the real libmotioncapture client reads, both fed by one truth board.
+"""The dry-run's lab on loopback: virtual Crazyflies that unmodified cflib talks to over udp://, emulated
+PX4 vehicles that pymavlink talks to (for vehicles with backend "mavlink"), and a NatNet emulator (its own
+process) that the real libmotioncapture client reads, all fed by one truth board.
 
 `VirtualLab(cfg)` rehearses any flight configuration: only the addresses change (each vehicle gets a
-free udp:// port, the mocap becomes the emulator on free ports), everything else is the lab's.
+free loopback port, the mocap becomes the emulator on free ports), everything else is the lab's,
+MAVLink signing keys included.
 Start positions are drawn from the mission seed inside the workspace, clear of obstacles and of each
 other, so a dry-run is repeatable.
 """
@@ -50,36 +52,61 @@ class VirtualLab:
         self.faults = faults
         self.emulator_options = emulator_options or {}
         self.start_positions = list(start_positions) if start_positions else spawn_positions(cfg, cfg.mission.seed)
-        self.board = self.swarm = self.emulator = None
+        self.board = self.swarm = self.mavlink = self.emulator = None
         self.cfg: FlightConfig | None = None
 
     def __enter__(self) -> "VirtualLab":
-        from cfswarm.deploy.virtual import VirtualSwarm
         from cfswarm.mocap.emulator import EmulatorConfig, EmulatorProcess
         from cfswarm.mocap.truth import TruthBoard
 
-        bodies = [v.rigid_body for v in self.source_cfg.vehicles]
+        vehicles = self.source_cfg.vehicles
+        crazyflies = [i for i, v in enumerate(vehicles) if v.backend == "crazyflie"]
+        px4s = [i for i, v in enumerate(vehicles) if v.backend == "mavlink"]
+        addresses: dict[int, dict] = {}
         try:
-            self.board = TruthBoard.create(bodies)
-            self.swarm = VirtualSwarm(count=len(bodies), base_port=0, body_names=bodies, truth_board=self.board,
-                                      faults=self.faults, start_positions=self.start_positions,
-                                      seed=self.source_cfg.mission.seed).start()
+            self.board = TruthBoard.create([v.rigid_body for v in vehicles])
+            if crazyflies:
+                addresses.update(self._start_crazyflies(crazyflies))
+            if px4s:
+                addresses.update(self._start_px4s(px4s))
             self.emulator = EmulatorProcess(EmulatorConfig.on_free_ports(**self.emulator_options), self.board).start()
         except BaseException:
             self.close()
             raise
-        vehicles = tuple(dataclasses.replace(v, uri=uri, backend="crazyflie", mavlink_system_id=None,
-                                             signing_key_file=None)
-                         for v, uri in zip(self.source_cfg.vehicles, self.swarm.uris))
+        readdressed = tuple(dataclasses.replace(v, **addresses[i]) for i, v in enumerate(vehicles))
         mocap = MocapConfig("optitrack", "127.0.0.1", {"port_command": str(self.emulator.config.command_port)})
-        self.cfg = dataclasses.replace(self.source_cfg, vehicles=vehicles, mocap=mocap)
+        self.cfg = dataclasses.replace(self.source_cfg, vehicles=readdressed, mocap=mocap)
         return self
 
+    def _start_crazyflies(self, indices: list[int]) -> dict[int, dict]:
+        from cfswarm.deploy.virtual import VirtualSwarm
+
+        vehicles = self.source_cfg.vehicles
+        faults = None if self.faults is None else [self.faults[i] for i in indices]
+        self.swarm = VirtualSwarm(count=len(indices), base_port=0, body_names=[vehicles[i].rigid_body for i in indices],
+                                  truth_board=self.board, faults=faults,
+                                  start_positions=[self.start_positions[i] for i in indices],
+                                  seed=self.source_cfg.mission.seed).start()
+        return {i: {"uri": uri} for i, uri in zip(indices, self.swarm.uris)}
+
+    def _start_px4s(self, indices: list[int]) -> dict[int, dict]:
+        from cfswarm.deploy.mavlink_emulator.server import MavlinkEmulator
+        from cfswarm.deploy.radio.mavlink_link import load_signing_key
+
+        vehicles = [self.source_cfg.vehicles[i] for i in indices]
+        keys = [load_signing_key(v.signing_key_file).secret if v.signing_key_file else None for v in vehicles]
+        self.mavlink = MavlinkEmulator(len(indices), 0, signing_keys=keys, truth_board=self.board,
+                                       body_names=[v.rigid_body for v in vehicles],
+                                       start_positions=[self.start_positions[i] for i in indices],
+                                       seed=self.source_cfg.mission.seed).start()
+        return {i: {"uri": url, "mavlink_system_id": system_id}
+                for i, url, system_id in zip(indices, self.mavlink.urls, self.mavlink.system_ids)}
+
     def close(self) -> None:
-        for part, stop in ((self.emulator, "stop"), (self.swarm, "stop"), (self.board, "close")):
+        for part, stop in ((self.emulator, "stop"), (self.mavlink, "stop"), (self.swarm, "stop"), (self.board, "close")):
             if part is not None:
                 getattr(part, stop)()
-        self.board = self.swarm = self.emulator = None
+        self.board = self.swarm = self.mavlink = self.emulator = None
 
     def __exit__(self, *exc) -> None:
         self.close()
