@@ -22,7 +22,7 @@ from matplotlib.patches import Circle, Rectangle
 from scipy.optimize import linear_sum_assignment
 
 from cfswarm.deploy.recording import topics
-from cfswarm.deploy.recording.reader import FlightLog
+from cfswarm.deploy.recording.reader import FlightLog, FlightLogError
 
 _EVENT_COLOURS = {1: "0.5", 2: "0.45", 3: "tab:orange", 4: "tab:red", 5: "darkred"}  # by Foxglove LogLevel
 
@@ -58,10 +58,16 @@ class FlightData:
     mocap_age_ms: dict[str, _Series] = field(default_factory=dict)
     events: list[tuple[float, int, str, str]] = field(default_factory=list)  # t, level, text, source
     duration_s: float = 0.0
+    safety: dict[str, float] = field(default_factory=dict)  # the recorded configuration's safety limits
 
 
 def load_flight(log: FlightLog) -> FlightData:
     data = FlightData(duration_s=(log.end_ns - log.start_ns) / 1e9)
+    try:
+        safety = log.run_info().config.get("safety", {})
+    except FlightLogError:  # a log without cfswarm's run metadata still plots, without the limits
+        safety = {}
+    data.safety = {k: float(v) for k, v in safety.items() if isinstance(v, (int, float))}
     gp_topics = [t for t in log.channels if topics.typed_message_type(t) is not None and t.startswith("/gp/")]
     wanted = [topics.TF, topics.SCENE, topics.TELEMETRY, topics.TRACKER, topics.EVENTS, *gp_topics]
     for message in log.messages(wanted):
@@ -325,15 +331,39 @@ def plot_distance_to_target(data: FlightData, path: Path) -> Path:
     return path
 
 
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else 1e3 * seconds
+
+
+def _draw_limits(ax: Axes, series: dict[str, _Series], thresholds: list[tuple[str, float | None, str]]) -> None:
+    """The safety limits as dashed lines, where the data come near enough for the line not to flatten them
+    (a 250 ms staleness limit over ages of 2 ms would)."""
+    values = [v for s in series.values() for v in s.values]
+    if not values:
+        return
+    low, high = min(values), max(values)
+    span = max(high - low, 1e-9)
+    for name, level, colour in thresholds:
+        if level is not None and low - 2 * span <= level <= high + 2 * span:
+            ax.axhline(level, color=colour, ls="--", lw=1.0, alpha=0.8)
+            ax.annotate(f"{name} {level:g}", (1.0, level), xycoords=("axes fraction", "data"), ha="right",
+                        va="bottom", fontsize=7.5, color=colour, xytext=(-3, 1), textcoords="offset points")
+
+
 def plot_health(data: FlightData, path: Path) -> Path:
     fig = Figure(figsize=(10, 8), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     colours = _agent_colours(data.agents)
     width_s = max(0.1, data.duration_s / 300)
-    panels = [(axes[0], data.battery_v, "battery (V)", False),
-              (axes[1], data.latency_ms, f"link latency (ms)\nmax per {width_s:.2g} s", True),
-              (axes[2], data.mocap_age_ms, f"mocap age (ms)\nmax per {width_s:.2g} s", True)]
-    for ax, series, label, binned in panels:
+    limits = data.safety
+    panels = [(axes[0], data.battery_v, "battery (V)", False,
+               [("warning", limits.get("battery_warning_v"), "tab:orange"),
+                ("critical", limits.get("battery_critical_v"), "tab:red")]),
+              (axes[1], data.latency_ms, f"link latency (ms)\nmax per {width_s:.2g} s", True,
+               [("link timeout", _ms(limits.get("link_timeout_s")), "tab:red")]),
+              (axes[2], data.mocap_age_ms, f"mocap age (ms)\nmax per {width_s:.2g} s", True,
+               [("stale", _ms(limits.get("mocap_stale_s")), "tab:red")])]
+    for ax, series, label, binned, thresholds in panels:
         for name in data.agents:
             if name in series:
                 t, v = series[name].arrays()
@@ -342,6 +372,9 @@ def plot_health(data: FlightData, path: Path) -> Path:
                 ax.plot(t, v, color=colours[name], lw=1.1, label=name, alpha=0.85)
         if not series:
             ax.text(0.5, 0.5, "not in this log", transform=ax.transAxes, ha="center", color="0.5")
+        _draw_limits(ax, series, thresholds)
+        if binned:  # latencies and ages: from zero, so that a flat line reads as small, not as noise
+            ax.set_ylim(bottom=0, top=max(ax.get_ylim()[1], 1.0))
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         _mark_events(ax, data, labels=ax is axes[0])
@@ -359,11 +392,13 @@ def plot_flight(log_path: str | Path, out_dir: str | Path | None = None, *, agen
     """Writes the PNGs into `out_dir` (default: a folder named after the log, beside it) and returns them."""
     log_path = Path(log_path)
     out = Path(out_dir) if out_dir is not None else log_path.with_suffix("")
-    out.mkdir(parents=True, exist_ok=True)
     with FlightLog.open(log_path) as log:
         data = load_flight(log)
     if not data.agents:
         raise ValueError(f"{log_path} has no /tf messages: nothing to plot")
+    if agent is not None and agent not in data.gp_mean:
+        raise ValueError(f"the log has no GP maps for agent {agent!r} (it has {sorted(data.gp_mean) or 'none'})")
+    out.mkdir(parents=True, exist_ok=True)
     written = [plot_trajectories(data, out / "trajectories.png")]
     strip_agent = agent or next((a for a in data.agents if a in data.gp_mean), None)
     if strip_agent is not None:

@@ -1,5 +1,6 @@
 """A full queue drops and counts, reports an event, and never stalls the writing thread."""
 
+import threading
 import time
 
 from cfswarm.deploy.recording import recorder as recorder_module
@@ -50,3 +51,24 @@ def test_writes_after_close_are_refused(tmp_path):
     recorder.close()
     assert not recorder.write(topics.ACTION, 1, {"t_ns": 1, "step": 0, "agents": {}})
     assert recorder.close().dropped == 1
+
+
+def test_producers_on_several_threads(tmp_path):
+    """The loop, the radio's link threads and the mocap worker may all write; nothing is lost or doubled."""
+    path = tmp_path / "threads.mcap"
+    per_thread = 500
+    with Recorder(path, run_info(SyntheticMission()), queue_size=10_000) as recorder:
+        def produce(agent: str) -> None:
+            for k in range(per_thread):
+                recorder.write(topics.TELEMETRY, k, {"t_ns": k, "agent": agent, "telemetry": {"connected": True}})
+
+        threads = [threading.Thread(target=produce, args=(f"cf{i}",)) for i in range(4)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    assert recorder.stats().written == 4 * per_thread and recorder.stats().dropped == 0
+    with FlightLog.open(path) as log:
+        seen = [(m.data["agent"], m.data["t_ns"]) for m in log.messages([topics.TELEMETRY])]
+    assert sorted(seen) == sorted((f"cf{i}", k) for i in range(4) for k in range(per_thread))
+    assert [t for _, t in seen] == sorted(t for _, t in seen)
