@@ -489,6 +489,13 @@ class ProgressBar:
             self.progress.stop()
 
 
+def load_history(run_dir: Path) -> list[dict]:
+    """A run's metrics.csv as rows of floats (empty cells become NaN)."""
+    with (run_dir / METRICS_NAME).open() as handle:
+        return [{k: float(v) if v not in ("", None) else float("nan") for k, v in row.items()}
+                for row in csv.DictReader(handle)]
+
+
 def plot_learning_curves(histories: dict[str, list[dict]], path: Path) -> None:
     """Episodic return, final distance and collision rate against steps; one line per run."""
     import matplotlib
@@ -498,7 +505,7 @@ def plot_learning_curves(histories: dict[str, list[dict]], path: Path) -> None:
 
     panels = (("return", "episodic return (sum of step rewards)"), ("d_final", "d_final"), ("collisions", "collision rate"))
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for label, history in histories.items():
+    for index, (label, history) in enumerate(histories.items()):
         steps = [row["step"] for row in history]
         for ax, (key, title) in zip(axes, panels):
             for prefix, style in (("train_", "-"), ("eval_", "o--")):
@@ -506,7 +513,8 @@ def plot_learning_curves(histories: dict[str, list[dict]], path: Path) -> None:
                     values = [row.get(f"{prefix}cr_aa", np.nan) + row.get(f"{prefix}cr_ao", np.nan) for row in history]
                 else:
                     values = [row.get(f"{prefix}{key}", np.nan) for row in history]
-                ax.plot(steps, values, style, label=f"{label} ({prefix.rstrip('_')})", markersize=3)
+                ax.plot(steps, values, style, color=f"C{index}", label=f"{label} ({prefix.rstrip('_')})",
+                        markersize=3, alpha=0.5 if prefix == "train_" else 1.0)
             ax.set_title(title)
             ax.set_xlabel("environment steps")
             ax.grid(alpha=0.3)
