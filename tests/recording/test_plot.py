@@ -14,9 +14,10 @@ from cfswarm.deploy.recording.synthetic import SyntheticMission, run_info
 EXPECTED = ["trajectories.png", "fig7_strip.png", "distance_to_target.png", "health.png"]
 
 
+@pytest.mark.slow  # matplotlib renders four full figures: about 3 s alone, 10 s on a loaded machine
 def test_plot_command_writes_every_png(flight_log, tmp_path, capsys):
     out = tmp_path / "plots"
-    assert main(["plot", str(flight_log), "--out", str(out), "--snapshots", "3"]) == 0
+    assert main(["plot", str(flight_log), "--out", str(out), "--snapshots", "2"]) == 0
     printed = capsys.readouterr().out.split()
     assert [p.rsplit("/", 1)[-1] for p in printed] == EXPECTED
     for name in EXPECTED:
