@@ -67,6 +67,11 @@ class VirtualSwarm:
         positions = list(start_positions) if start_positions is not None else default_start_positions(count)
         if len(positions) != count:
             raise ValueError(f"{len(positions)} start positions given for {count} Crazyflies")
+        if truth_board is not None and not set(self.body_names) <= set(truth_board.names):
+            missing = sorted(set(self.body_names) - set(truth_board.names))
+            raise ValueError(f"truth board has no bodies named {missing}; create it with the swarm's body names")
+        if not ipaddress.IPv4Address(host).is_loopback:
+            logger.warning("virtual swarm serving on %s, not loopback: reachable from other machines", host)
         self._faults = list(faults)
         self._truth_board = truth_board
         self._dt = 1.0 / physics_rate_hz

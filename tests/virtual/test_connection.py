@@ -99,3 +99,20 @@ def test_connection_is_served_while_physics_lags(swarm, connect):
         assert scf.cf.param.get_value("cpu.flash") == "1024"
     assert time.monotonic() - t0 < 15.0
     assert swarm.physics_overruns > 0
+
+
+def test_bad_construction_arguments_are_refused_clearly():
+    import pytest
+
+    from cfswarm.mocap.truth import TruthBoard
+
+    with pytest.raises(ValueError, match="IPv4"):
+        VirtualSwarm(count=1, host="localhost")
+    with pytest.raises(ValueError, match="start positions"):
+        VirtualSwarm(count=2, start_positions=[(0, 0, 0)])
+    board = TruthBoard.create(["cf1"])
+    try:
+        with pytest.raises(ValueError, match="cf2"):
+            VirtualSwarm(count=2, truth_board=board)
+    finally:
+        board.close()
