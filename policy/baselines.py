@@ -4,12 +4,17 @@ controller on the same GP maps the learned actor sees.
 The classical controller runs per agent on that agent's own information only (its GP maps, its
 position and velocity, the positions its neighbours broadcast, the known obstacles), so it can fly
 decentralised exactly like the actor. Each step, agent i:
-1. finds candidate targets: local maxima of its GP mean above `peak_threshold`;
-2. solves the Hungarian assignment of itself and its neighbours to those candidates (cost =
-   distance); if it gets one, that candidate is its goal (tracking);
-3. otherwise it explores: its goal maximises an upper-confidence score, blurred over the sensing
-   footprint, minus a travel cost, restricted softly to its own Voronoi cell among its neighbours
-   (so explorers spread out instead of flocking);
+1. turns its GP maps into an evidence map: a matched filter for the known target signal on the
+   GP-mean pixels it can trust (near data), giving for every pixel p the log-likelihood ratio of
+   "a target at p" against "none" (positive: signal seen, negative: a target would have been seen
+   and was not, zero: nothing known);
+2. takes as target candidates the evidence peaks above `detect_llr` (they find targets from
+   afar) and the GP-mean peaks above `mean_peak` (once data surround a target its mean peaks on
+   it), and solves the Hungarian assignment of itself and its neighbours to them (cost = distance);
+   if it gets one, that candidate is its goal (tracking);
+3. otherwise it explores: its goal is where, if it stopped there, it would expect the most reward
+   over the targets that may still be in its own Voronoi cell among its neighbours (a coverage-
+   control step: explorers spread out, and head for the probability mass not yet ruled out);
 4. flies to the goal with a deadbeat velocity controller that inverts the MPE dynamics, after
    projecting the desired velocity so that it never closes in on a neighbour or an obstacle
    faster than the remaining safety margin allows.
@@ -21,9 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import gaussian_filter, maximum_filter
-from scipy.signal import fftconvolve
+from scipy.ndimage import maximum_filter
 from scipy.optimize import linear_sum_assignment
+from scipy.signal import fftconvolve
 
 from cfswarm.policy.observation import Observation
 from cfswarm.policy.physics import PhysicsParams
@@ -109,8 +114,7 @@ class ClassicalSearchTrackPolicy:
         goals = np.stack([
             self._team_goals(axis, *team) for team in zip(llr_peaks, mean_peaks, explore, positions, neighbours)
         ])  # (T, N, 2)
-        desired = self._desired_velocity(positions, velocities, goals, neighbours, obstacles)
-        return self._action_for(desired, velocities).reshape(lead + (n, 2))
+        return self.steer(positions, velocities, goals, neighbours, obstacles).reshape(lead + (n, 2))
 
     # -- planning ----------------------------------------------------------------------------
     def log_likelihood_ratio(self, mean: np.ndarray, std: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -187,6 +191,11 @@ class ClassicalSearchTrackPolicy:
         return np.stack([axis[cols], axis[rows]], axis=-1)
 
     # -- control -----------------------------------------------------------------------------
+    def steer(self, positions, velocities, goals, neighbours, obstacles) -> np.ndarray:
+        """Actions (T, N, 2) that fly every agent to its goal while keeping the safety margins."""
+        desired = self._desired_velocity(positions, velocities, goals, neighbours, obstacles)
+        return self._action_for(desired, velocities)
+
     def _desired_velocity(self, positions, velocities, goals, neighbours, obstacles) -> np.ndarray:
         """(T, N, 2) velocities towards the goals, projected to keep the safety margins."""
         p, phys = self.params, self.physics
@@ -228,16 +237,17 @@ class ClassicalSearchTrackPolicy:
 
 
 def _flatten(observation: Observation):
-    """(..., N, ...) -> (T, N, ...) for the six arrays the controller reads."""
+    """(..., N, ...) -> (T, N, ...) for the six arrays the controller reads (T teams)."""
     n = observation.n_agents
+    teams = int(np.prod(observation.batch_shape))
     size = observation.gp_mean.shape[-1]
     return (
-        observation.gp_mean.reshape(-1, n, size, size),
-        observation.gp_std.reshape(-1, n, size, size),
-        observation.positions.reshape(-1, n, 2),
-        observation.velocities.reshape(-1, n, 2),
-        observation.neighbours.reshape(-1, n, n),
-        observation.obstacles.reshape((-1,) + observation.obstacles.shape[-2:]),
+        observation.gp_mean.reshape(teams, n, size, size),
+        observation.gp_std.reshape(teams, n, size, size),
+        observation.positions.reshape(teams, n, 2),
+        observation.velocities.reshape(teams, n, 2),
+        observation.neighbours.reshape(teams, n, n),
+        observation.obstacles.reshape((teams,) + observation.obstacles.shape[-2:]),
     )
 
 
