@@ -47,3 +47,14 @@ def test_bad_configuration_and_missing_log_are_refused_with_the_reason(tmp_path)
     assert "workspace.altitude: unknown key (did you mean 'altitude_m'?)" in flown.stderr
     replayed = cfswarm("replay", tmp_path / "nothing.mcap")
     assert replayed.returncode == 2 and "nothing.mcap" in replayed.stderr
+
+
+def test_a_mixed_crazyflie_and_px4_swarm_dry_runs_and_replays(tmp_path):
+    log = tmp_path / "mixed.mcap"
+    config = default_dry_run_config_path().parent / "dry_run_mixed.toml"
+    flown = cfswarm("dry-run", config, "--duration", "1", "--no-view", "--log", log)
+    assert flown.returncode == 0, flown.stdout + flown.stderr
+    assert "2 virtual Crazyflies, 1 virtual MAVLink vehicle" in flown.stdout
+    assert "  px1: landed" in flown.stdout and flown.stdout.count(": landed") == 3
+    replayed = cfswarm("replay", log, "--verify")
+    assert replayed.returncode == 0 and "bit-identical: 5 /gp/state" in replayed.stdout, replayed.stdout
