@@ -83,6 +83,7 @@ class StationState:
 
     n_agents: int
     schedule: FlightSchedule | None = None
+    last_tick_ns: int = -1
     next_step: int = 0
     next_stream_ns: int = 0
     last_stream_ns: int | None = None
@@ -127,6 +128,9 @@ class Station:
         """tracker -> pose forwarding -> health and modes -> on policy steps: [sensor -> graph -> consensus
         -> observation -> policy] (planner.py) -> command mapping -> safety filter -> streaming -> recorder."""
         t = inputs.t_ns
+        if t <= self.state.last_tick_ns:
+            raise ValueError(f"tick time {t} does not follow the previous tick's {self.state.last_tick_ns}")
+        self.state.last_tick_ns = t
         tracks, updated = self.track(inputs)
         self.forward_poses(updated)
         verdicts, changes, phase = self.supervise(inputs, tracks)

@@ -171,12 +171,15 @@ def preflight(cfg: FlightConfig, swarm, mocap, timeout_s: float = PREFLIGHT_TIME
 def run_loop(station: Station, links, mocap, view=None, signals: OperatorSignals | None = None,
              on_tick: Callable[[TickOutput], None] | None = None) -> int:
     """Phases 3-5 inside the tick: returns the number of ticks run."""
-    ticks = 0
+    ticks = last_t_ns = 0
     signals = signals or OperatorSignals()
     end_by = None
     while not station.done:
         frame = mocap.wait(FRAME_WAIT_S)
-        t_ns = frame.t_ns if frame is not None else time.monotonic_ns()
+        # A frame received just before a frameless tick can be read just after it: tick times must still
+        # increase (the log orders ticks by them, and replay runs them in that order).
+        t_ns = max(frame.t_ns if frame is not None else time.monotonic_ns(), last_t_ns + 1)
+        last_t_ns = t_ns
         telemetry = tuple(link.telemetry() for link in links)
         now_ns = time.monotonic_ns()
         vehicles = tuple(VehicleStatus.capture(t, now_ns, station.cfg.safety.link_timeout_s) for t in telemetry)
