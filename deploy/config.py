@@ -367,7 +367,7 @@ def _obstacle(t: _Table) -> ObstacleConfig | None:
     return None if None in (position, radius) else ObstacleConfig(position, radius)
 
 
-def _mission(t: _Table) -> MissionConfig | None:
+def _mission(t: _Table, base_dir: Path) -> MissionConfig | None:
     targets = [_target(x) for x in t.tables("targets")]
     if "targets" in t.data and not targets:
         t.problem(t.key("targets"), [], "at least one [[mission.targets]]")
@@ -385,6 +385,13 @@ def _mission(t: _Table) -> MissionConfig | None:
         setpoint_rate_hz=t.number("setpoint_rate_hz", default=20.0, low=20.0, high=200.0),
     )
     t.done()
+    if values["policy"] is not None and values["policy"] not in BASELINE_POLICIES:
+        # An exported policy file, relative to the configuration's folder (its loader checks the rest).
+        resolved = (base_dir / values["policy"]).resolve()
+        if not (resolved.exists() or resolved.with_suffix(".json").exists()):
+            t.problem(t.key("policy"), values["policy"],
+                      f"one of {', '.join(BASELINE_POLICIES)} or an exported policy file (looked for {resolved})")
+        values["policy"] = str(resolved)
     if None in targets or None in obstacles or None in values.values():
         return None
     return MissionConfig(tuple(targets), tuple(obstacles), **values)
@@ -468,7 +475,7 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
         root.problem("vehicles", [], "at least one [[vehicles]] table")
     mocap = _mocap(root.table("mocap"))
     workspace = _workspace(root.table("workspace"))
-    mission = _mission(root.table("mission"))
+    mission = _mission(root.table("mission"), base_dir)
     safety = _safety(root.table("safety"))
     logging = _logging(root.table("logging", required=False))
     root.done()

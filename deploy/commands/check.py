@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     from cfswarm.deploy.config import ConfigError, load_config
     from cfswarm.deploy.radio.base import LinkError
     from cfswarm.deploy.radio.factory import VehicleSwarm
-    from cfswarm.deploy.station.runner import fly, mocap_source
+    from cfswarm.deploy.station.runner import FlightAborted, fly, mocap_source
     from cfswarm.deploy.station.virtual_lab import VirtualLab
     from cfswarm.mocap.source import MocapError
 
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             swarm = stack.enter_context(VehicleSwarm(cfg.vehicles))
             summary = fly(cfg, swarm, source, "check", check_only=True, show_view=False)
-        except (LinkError, MocapError) as error:
+        except (FlightAborted, LinkError, MocapError) as error:
             print(f"check: {error}", file=sys.stderr)
             return 1
     print_preflight(summary.preflight)

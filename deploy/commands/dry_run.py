@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from cfswarm.deploy.config import ConfigError, default_dry_run_config_path, load_config
     from cfswarm.deploy.radio.base import LinkError
     from cfswarm.deploy.radio.factory import VehicleSwarm
-    from cfswarm.deploy.station.runner import fly, mocap_source
+    from cfswarm.deploy.station.runner import FlightAborted, fly, mocap_source
     from cfswarm.deploy.station.virtual_lab import VirtualLab
     from cfswarm.mocap.source import MocapError
 
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                     logging.getLogger("cfswarm.deploy.virtual").setLevel(logging.ERROR)
             finally:
                 source.close()
-    except (LinkError, MocapError, OSError, RuntimeError) as error:
+    except (FlightAborted, LinkError, MocapError, OSError, RuntimeError) as error:
         print(f"dry-run failed: {error}", file=sys.stderr)
         return 1
     return print_summary(summary)

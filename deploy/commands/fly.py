@@ -22,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from cfswarm.deploy.config import ConfigError, load_config
     from cfswarm.deploy.radio.base import LinkError
     from cfswarm.deploy.radio.factory import VehicleSwarm
-    from cfswarm.deploy.station.runner import fly, mocap_source
+    from cfswarm.deploy.station.runner import FlightAborted, fly, mocap_source
     from cfswarm.mocap.source import MocapError
 
     try:
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
             summary = fly(cfg, swarm, source, "fly", Path(args.log) if args.log else None,
                           config_text=Path(args.config).read_text(),
                           show_view=not args.no_view and sys.stdout.isatty())
-    except (LinkError, MocapError) as error:
+    except (FlightAborted, LinkError, MocapError) as error:
         print(f"fly: {error}", file=sys.stderr)
         return 1
     finally:

@@ -220,7 +220,10 @@ def fly(cfg: FlightConfig, swarm, mocap, mode: str, log_path: Path | None = None
     from cfswarm.deploy.station.status_view import StatusView
 
     seeds = Seeds.from_mission_seed(cfg.mission.seed)
-    policy, spec = policy or make_policy(cfg, seeds.policy)
+    try:
+        policy, spec = policy or make_policy(cfg, seeds.policy)
+    except ValueError as error:  # PolicyFileError, PolicyMismatchError: the file does not fit this flight
+        raise FlightAborted(f"mission.policy = {cfg.mission.policy!r} cannot fly: {error}") from None
     mocap.start()
     connect(swarm)
     links = swarm.links

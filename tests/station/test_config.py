@@ -117,3 +117,11 @@ def test_bad_toml_and_missing_file(tmp_path):
         loads_config("[workspace\n")
     with pytest.raises(ConfigError, match="cannot read the file"):
         load_config(tmp_path / "absent.toml")
+
+
+def test_policy_is_a_baseline_or_an_existing_file_next_to_the_config(lab, tmp_path):
+    lab["mission"]["policy"] = "actor.pt"
+    [found] = problems(lab)
+    assert found.startswith("mission.policy = 'actor.pt': expected one of classical, hover, random or an exported")
+    (tmp_path / "actor.pt").write_bytes(b"")
+    assert parse_config(lab, base_dir=tmp_path).mission.policy == str(tmp_path / "actor.pt")
