@@ -258,6 +258,9 @@ class Recorder:
     def _drain(self) -> None:
         next_flush = time.monotonic() + self._flush_interval_s
         last_t_ns = 0
+        # Producers may have queued messages before this thread first runs, so the first slice can start
+        # with a non-empty queue.
+        slice_start = time.perf_counter()
         while True:
             idle = self._queue.empty()  # get() will block and release the GIL: a new slice starts after it
             try:

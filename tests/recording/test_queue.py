@@ -72,3 +72,25 @@ def test_producers_on_several_threads(tmp_path):
         seen = [(m.data["agent"], m.data["t_ns"]) for m in log.messages([topics.TELEMETRY])]
     assert sorted(seen) == sorted((f"cf{i}", k) for i in range(4) for k in range(per_thread))
     assert [t for _, t in seen] == sorted(t for _, t in seen)
+
+
+def test_messages_queued_before_the_writer_thread_runs_are_written(tmp_path, monkeypatch):
+    """A producer may write before the writer thread is first scheduled (likely under a short GIL switch
+    interval); the thread must then start on a non-empty queue and write everything."""
+    producers_done = threading.Event()
+    real_drain = Recorder._drain
+
+    def late_drain(self: Recorder) -> None:
+        producers_done.wait(10)
+        real_drain(self)
+
+    monkeypatch.setattr(Recorder, "_drain", late_drain)
+    path = tmp_path / "early.mcap"
+    recorder = Recorder(path, run_info(SyntheticMission()))
+    for step in range(20):
+        assert recorder.write(topics.ACTION, step, {"t_ns": step, "step": step, "agents": {}})
+    producers_done.set()
+    stats = recorder.close()
+    assert stats.written == 20 and stats.errors == 0 and stats.dropped == 0
+    with FlightLog.open(path) as log:
+        assert log.message_counts[topics.ACTION] == 20
