@@ -74,6 +74,8 @@ def fly_once(cfg, record: bool, log_path: Path | None, toc_cache: Path) -> dict:
     return {"p50": np.percentile(stream_ms, 50), "p99": np.percentile(stream_ms, 99),
             "plan_p50": np.percentile(plan_ms, 50), "plan_p99": np.percentile(plan_ms, 99),
             "ticks": len(stream_ms), "steps": f"{summary.policy_steps}/{cfg.policy_steps}",
+            # On a starved machine the mocap can stall past safety.mocap_stale_s: those agents land early.
+            "early": sum("mission -> landing (mission complete)" not in e and "mission -> " in e for e in summary.events),
             "dropped": 0 if summary.recorder_stats is None else summary.recorder_stats.dropped}
 
 
@@ -98,7 +100,8 @@ def main() -> None:
                 r = results[record] = fly_once(cfg, record, logs[agents] if record else None, toc_cache)
                 print(f"{agents:>6} {'on' if record else 'off':>8} {r['p50']:7.2f} {r['p99']:7.2f} {r['ticks']:>6} | "
                       f"{'':>24} {r['plan_p50']:7.1f} {r['plan_p99']:7.1f} {r['steps']:>9}"
-                      + (f"  ({r['dropped']} messages dropped)" if record and r["dropped"] else ""))
+                      + (f"  ({r['dropped']} messages dropped)" if record and r["dropped"] else "")
+                      + (f"  ({r['early']} agents left the mission early)" if r["early"] else ""))
             print(f"{agents:>6} {'on/off':>8} {results[True]['p50'] / results[False]['p50']:7.2f} "
                   f"{results[True]['p99'] / results[False]['p99']:7.2f}  (goal < 1.1)")
         report = replay(logs[min(args.agents)])
