@@ -300,9 +300,11 @@ def assigned_target_distances(data: FlightData) -> tuple[np.ndarray, dict[str, n
     NaN where the agent was left unassigned (more agents than targets)."""
     times = np.asarray(data.targets.t_s)
     distances = {name: np.full(len(times), np.nan) for name in data.agents}
-    for i, (t_s, targets) in enumerate(zip(times, data.targets.values)):
-        agents = np.array([_positions_at(data, name, np.array([t_s]))[0, :2] for name in data.agents])
-        cost = np.linalg.norm(agents[:, None, :] - np.asarray(targets)[None, :, :2], axis=-1)
+    # (agents, scene updates, 2), looked up once: per update it would rebuild every agent's whole path
+    agents_xy = np.array([_positions_at(data, name, times)[:, :2] for name in data.agents]).reshape(
+        len(data.agents), len(times), 2)
+    for i, targets in enumerate(data.targets.values):
+        cost = np.linalg.norm(agents_xy[:, i, None, :] - np.asarray(targets)[None, :, :2], axis=-1)
         rows, cols = linear_sum_assignment(cost)
         for r, c in zip(rows, cols):
             distances[data.agents[r]][i] = cost[r, c]
