@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cfswarm.mocap.libmotioncapture_source import CLIENT_OPTIONS
+
 BACKENDS = ("crazyflie", "mavlink")
 MOCAP_TYPES = ("vicon", "optitrack", "qualisys", "vrpn")
 TARGET_MOTIONS = ("static", "linear", "circle")
@@ -321,6 +323,11 @@ def _mocap(t: _Table) -> MocapConfig | None:
                 t.problem(f"{t.key('options')}.{name}", value, "a string, number or boolean")
             else:
                 options[name] = str(value).lower() if isinstance(value, bool) else str(value)
+    if kind is not None:
+        allowed = CLIENT_OPTIONS.get(kind, frozenset())
+        for name in sorted(set(options) - allowed):
+            t.problems.append(f"{t.key('options')}.{name}: libmotioncapture's {kind} client has no such option "
+                              f"(it reads {', '.join(sorted(allowed)) or 'none'}; the host is mocap.host)")
     if kind == "optitrack" and host:
         # libmotioncapture passes the host to boost make_address, which accepts only IP literals.
         try:

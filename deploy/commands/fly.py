@@ -30,7 +30,11 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(error, file=sys.stderr)
         return 2
-    source = mocap_source(cfg)
+    try:
+        source = mocap_source(cfg)
+    except MocapError as error:
+        print(f"fly: {error}", file=sys.stderr)
+        return 2
     try:
         with VehicleSwarm(cfg.vehicles) as swarm:
             summary = fly(cfg, swarm, source, "fly", Path(args.log) if args.log else None,

@@ -125,3 +125,11 @@ def test_policy_is_a_baseline_or_an_existing_file_next_to_the_config(lab, tmp_pa
     assert found.startswith("mission.policy = 'actor.pt': expected one of classical, hover, random or an exported")
     (tmp_path / "actor.pt").write_bytes(b"")
     assert parse_config(lab, base_dir=tmp_path).mission.policy == str(tmp_path / "actor.pt")
+
+
+def test_mocap_options_are_those_libmotioncapture_reads(lab):
+    lab["mocap"]["options"] = {"enable_objects": True, "port": 801}
+    [found] = problems(lab)
+    assert found.startswith("mocap.options.port: libmotioncapture's vicon client has no such option")
+    lab["mocap"]["options"] = {"enable_objects": True}
+    assert parse_config(lab).mocap.options == {"enable_objects": "true"}
