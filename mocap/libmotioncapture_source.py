@@ -20,10 +20,10 @@ import os
 import resource
 import signal
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from types import MappingProxyType
-from typing import Mapping
 
 from cfswarm.mocap.frame import BodyPose, MocapFrame
 from cfswarm.mocap.source import BodyCheck, EventKind, MocapError, MocapEvent
@@ -275,23 +275,23 @@ class LibMotionCaptureSource:
                 self._event(EventKind.CONNECTED, f"connected to {self.config.address}")
             elif message[0] == "failed":
                 self._restart(EventKind.CONNECT_FAILED,
-                                    f"libmotioncapture could not open {self.config.address}: {message[1]}")
+                              f"libmotioncapture could not open {self.config.address}: {message[1]}")
 
     def _lost_worker(self) -> None:
-        code = self._process.exitcode if self._process is not None else None
+        code = None
         if self._process is not None:
             self._process.join(timeout=1)
             code = self._process.exitcode
         how = f"signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
         self._restart(EventKind.CLIENT_DIED,
-                            f"the {self.config.type} client process ended ({how}), e.g. on a garbled datagram")
+                      f"the {self.config.type} client process ended ({how}), e.g. on a garbled datagram")
 
     def _on_frame(self, t_ns: int, frame_number: int, reported: list) -> None:
         bodies = {name: BodyPose(position, quaternion, True) for name, position, quaternion in reported}
         if "" in bodies:
             # libmotioncapture learns names only at connect; '' means it never got or lost the model.
             self._restart(EventKind.NAMES_LOST, f"{self.config.address} reported a body without a name "
-                                f"(the client has no model definition for it)")
+                          f"(the client has no model definition for it)")
             return
         absent = self._configured - bodies.keys()
         for name in absent:
@@ -311,8 +311,9 @@ class LibMotionCaptureSource:
         self._pending = frame
 
     # -- watchdog ------------------------------------------------------------------------------
-    def _next_watch_ns(self) -> int:
-        now = time.monotonic_ns()
+    def _deadline_ns(self) -> int | None:
+        """When the current state times out (the worker's start, its connect, the back-off, the frame
+        stream), or None when nothing is being timed."""
         if self.state is ClientState.STARTING:
             return self._since_ns + int(WORKER_START_TIMEOUT_S * 1e9)
         if self.state is ClientState.CONNECTING:
@@ -321,24 +322,30 @@ class LibMotionCaptureSource:
             return self._since_ns + int(self.config.reconnect_after_s * 1e9)
         if self.state is ClientState.STREAMING and not self._silent:
             return (self._last_frame_ns or self._since_ns) + int(self.config.no_frames_after_ms * 1e6)
-        return now + 50_000_000
+        return None
+
+    def _next_watch_ns(self) -> int:
+        deadline = self._deadline_ns()
+        return time.monotonic_ns() + 50_000_000 if deadline is None else deadline
 
     def _watch(self) -> None:
+        deadline = self._deadline_ns()
         now = time.monotonic_ns()
-        if self.state is ClientState.STARTING and now - self._since_ns > WORKER_START_TIMEOUT_S * 1e9:
+        if deadline is None or now <= deadline:
+            return
+        if self.state is ClientState.STARTING:
             self._restart(EventKind.CONNECT_TIMEOUT, f"the {self.config.type} client process did not start within "
                           f"{WORKER_START_TIMEOUT_S:g} s; is this machine overloaded?")
-        elif self.state is ClientState.CONNECTING and now - self._since_ns > self.config.connect_timeout_s * 1e9:
+        elif self.state is ClientState.CONNECTING:
             self._restart(EventKind.CONNECT_TIMEOUT,
-                                f"could not connect to {self.config.address} within {self.config.connect_timeout_s:g} s"
-                                f"; is the mocap running and streaming to this host on that port?")
-        elif self.state is ClientState.WAITING_TO_RECONNECT and now - self._since_ns > self.config.reconnect_after_s * 1e9:
+                          f"could not connect to {self.config.address} within {self.config.connect_timeout_s:g} s"
+                          f"; is the mocap running and streaming to this host on that port?")
+        elif self.state is ClientState.WAITING_TO_RECONNECT:
             self._spawn()
-        elif self.state is ClientState.STREAMING and not self._silent:
+        else:  # streaming, and the frames stopped
             silent_ms = (now - (self._last_frame_ns or self._since_ns)) / 1e6
-            if silent_ms > self.config.no_frames_after_ms:
-                self._silent = True
-                self._event(EventKind.NO_FRAMES, f"no frames from {self.config.address} for {silent_ms:.0f} ms")
+            self._silent = True
+            self._event(EventKind.NO_FRAMES, f"no frames from {self.config.address} for {silent_ms:.0f} ms")
 
     def _event(self, kind: EventKind, message: str, body: str | None = None) -> None:
         self._events.append(MocapEvent(time.monotonic_ns(), kind, message, body))
