@@ -71,10 +71,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         swarm.stop()
     for cf in swarm.crazyflies:
-        stats = cf.stats
-        print(f"{cf.name}: rx {stats.rx} tx {stats.tx} dropped {stats.dropped} garbled {stats.garbled} "
-              f"unknown port {stats.unknown_port} unknown channel {stats.unknown_channel} "
-              f"out of range {stats.out_of_range}", file=sys.stderr)
+        counters = {k: v for k, v in cf.stats.as_dict().items() if k != "by_port"}
+        print(f"{cf.name}: " + ", ".join(f"{k} {v}" for k, v in counters.items()), file=sys.stderr)
     return 0
 
 

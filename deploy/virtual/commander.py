@@ -37,10 +37,6 @@ class Setpoint:
     yaw_deg: float | None = None
     yaw_rate_dps: float = 0.0
 
-    @property
-    def z(self) -> float | None:
-        return self.position[2]
-
 
 STOP = Setpoint(motors_off=True)
 
@@ -84,9 +80,8 @@ def decode_generic(payload: bytes) -> Setpoint | None:
             pos = tuple(v / 1000.0 for v in values[0:3])
             vel = tuple(v / 1000.0 for v in values[3:6])
             acc = tuple(v / 1000.0 for v in values[6:9])
-            qx, qy, qz, qw = decompress_quaternion(values[9])
-            yaw = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
-            return Setpoint(position=pos, velocity=vel, acceleration=acc, yaw_deg=yaw)
+            return Setpoint(position=pos, velocity=vel, acceleration=acc,
+                            yaw_deg=quaternion_yaw_deg(*decompress_quaternion(values[9])))
         if kind == GENERIC_MANUAL:
             roll, neg_pitch, yaw_rate, thrust, _rate_mode = struct.unpack_from("<fffHB", body)
             thrust = min(thrust, THRUST_MAX)
@@ -100,6 +95,11 @@ def decode_generic(payload: bytes) -> Setpoint | None:
 def _legacy_sign(kind: int) -> float:
     """Modern types take the yaw rate as cflib gives it; the legacy ones carried it negated."""
     return -1.0 if kind in (GENERIC_VELOCITY_WORLD_LEGACY, GENERIC_ZDISTANCE_LEGACY, GENERIC_HOVER_LEGACY) else 1.0
+
+
+def quaternion_yaw_deg(qx: float, qy: float, qz: float, qw: float) -> float:
+    """The yaw (ZYX) of an (x, y, z, w) quaternion, degrees."""
+    return math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
 
 
 def decompress_quaternion(comp: int) -> tuple[float, float, float, float]:

@@ -22,6 +22,7 @@ import numpy as np
 from cfswarm.deploy.virtual import link, localization, platform, variables
 from cfswarm.deploy.virtual.commander import (
     META_NOTIFY_SETPOINT_STOP, PRIORITY_CRTP, PRIORITY_HIGHLEVEL, SetpointArbiter, decode_generic, decode_legacy,
+    quaternion_yaw_deg,
 )
 from cfswarm.deploy.virtual.crtp import MAX_PAYLOAD, OutOfRange, Packet, Port, is_fire_and_forget, is_null_header
 from cfswarm.deploy.virtual.estimator import SwarmEstimator, wrap_deg
@@ -427,9 +428,8 @@ class VirtualCrazyflie:
             self.estimator.measure_position(self.index, self._ext_position, self.params.get("locSrv.extPosStdDev"))
             if message.quaternion is not None:
                 self._ext_quaternion = np.array(message.quaternion)
-                qx, qy, qz, qw = message.quaternion
-                yaw = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
-                self.estimator.measure_yaw(self.index, yaw, float(self.physics.yaw_deg[self.index]))
+                self.estimator.measure_yaw(self.index, quaternion_yaw_deg(*message.quaternion),
+                                           float(self.physics.yaw_deg[self.index]))
 
     def _bad(self, kind: str, detail: str) -> None:
         setattr(self.stats, kind, getattr(self.stats, kind) + 1)
@@ -506,9 +506,8 @@ class VirtualCrazyflie:
     def control_step(self, now: float) -> None:
         """Before a physics step: arbitrate setpoints, run the watchdogs, write this vehicle's targets."""
         sup, arb, i = self.supervisor, self.commander, self.index
-        hl_setpoint = self.high_level.setpoint(now)
-        if self.high_level.active or arb.priority <= PRIORITY_HIGHLEVEL:
-            arb.offer(hl_setpoint, PRIORITY_HIGHLEVEL, now)
+        # The planner runs every tick; its setpoint wins only while nothing of higher priority streams.
+        arb.offer(self.high_level.setpoint(now), PRIORITY_HIGHLEVEL, now)
         stage = sup.watchdog_stage(arb.age(now)) if sup.flying else WatchdogStage.OK
         if stage == WatchdogStage.SHUTDOWN:
             sup.lock("commander watchdog: no setpoint for 2 s")

@@ -208,6 +208,3 @@ def euler_to_quaternion(roll, pitch, yaw) -> np.ndarray:
         cr * cp * cy + sr * sp * sy,
     ], axis=-1)
 
-
-def quaternion_to_yaw_deg(qx: float, qy: float, qz: float, qw: float) -> float:
-    return float(np.degrees(np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import struct
 import time
 
+import pytest
+
 from cfswarm.deploy.virtual import VirtualSwarm
 from cfswarm.deploy.virtual.toc import toc_crc
 
@@ -102,8 +104,6 @@ def test_connection_is_served_while_physics_lags(swarm, connect):
 
 
 def test_bad_construction_arguments_are_refused_clearly():
-    import pytest
-
     from cfswarm.mocap.truth import TruthBoard
 
     with pytest.raises(ValueError, match="IPv4"):
@@ -116,3 +116,15 @@ def test_bad_construction_arguments_are_refused_clearly():
             VirtualSwarm(count=2, truth_board=board)
     finally:
         board.close()
+
+
+def test_cflib_swarm_with_cached_factory_drives_the_virtual_swarm(tmp_path):
+    from cflib.crazyflie.swarm import CachedCfFactory, Swarm
+
+    with VirtualSwarm(count=3, base_port=0) as virtual:
+        with Swarm(virtual.uris, factory=CachedCfFactory(rw_cache=str(tmp_path))) as swarm:
+            positions = swarm.get_estimated_positions()
+            assert {uri: (p.x, p.y, p.z) for uri, p in positions.items()} == {
+                cf.uri: pytest.approx(cf.estimated_position, abs=1e-3) for cf in virtual.crazyflies}
+            swarm.parallel_safe(lambda scf: scf.cf.param.set_value("led.bitmask", 3))
+            assert virtual.wait_until(lambda: all(cf.params.get("led.bitmask") == 3 for cf in virtual.crazyflies), 2.0)

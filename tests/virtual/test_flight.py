@@ -178,3 +178,40 @@ def test_cflib_arming_request_and_reset_estimator_with_mocap(connect, mocap):
             reset_estimator(scf)  # needs converging kalman.varP*
             assert time.monotonic() - t0 < 12.0
             assert _near(vcf.estimated_position, (1.0, -1.0, 0.0), 0.01)
+
+
+def test_stabilizer_stop_param_is_an_emergency_stop(swarm, connect, mocap):
+    vcf = swarm.crazyflies[0]
+    with connect(swarm.uris[0]) as scf:
+        mocap(scf, vcf)
+        scf.cf.high_level_commander.takeoff(0.5, 1.0)
+        time.sleep(1.2)
+        scf.cf.param.set_value("stabilizer.stop", 1)
+        assert swarm.wait_until(lambda: vcf.is_locked, 1.0)
+        assert vcf.supervisor.lock_reason == "stabilizer.stop"
+        assert swarm.wait_until(lambda: not vcf.is_flying, 2.0)  # fell
+        scf.cf.high_level_commander.takeoff(0.5, 1.0)
+        time.sleep(0.5)
+        assert not vcf.is_flying and not vcf.high_level.active  # refused (EBUSY) while locked
+
+
+def test_crash_then_recovery_through_cflib(swarm, connect, mocap):
+    vcf = swarm.crazyflies[0]
+    with connect(swarm.uris[0]) as scf:
+        mocap(scf, vcf)
+        scf.cf.high_level_commander.takeoff(1.0, 1.0)
+        time.sleep(1.3)
+        vcf.physics.motor_failed[vcf.index] = True  # a momentary motor cut: it drops and crashes
+        assert swarm.wait_until(lambda: vcf.supervisor.crashed, 2.0)
+        vcf.physics.motor_failed[vcf.index] = False
+        scf.cf.supervisor.send_crash_recovery_request()
+        time.sleep(0.2)
+        assert vcf.supervisor.crashed  # still tumbled: recovery refused
+        assert swarm.wait_until(lambda: not vcf.supervisor.tumbled, 3.0)
+        scf.cf.supervisor.send_crash_recovery_request()
+        assert swarm.wait_until(lambda: not vcf.supervisor.crashed, 1.0)
+        time.sleep(0.15)
+        assert scf.cf.supervisor.can_fly
+        scf.cf.high_level_commander.takeoff(0.5, 1.0)
+        assert swarm.wait_until(lambda: vcf.is_flying, 1.5)
+        scf.cf.high_level_commander.land(0.0, 1.0)
