@@ -660,9 +660,14 @@ class MavlinkLink:
             else:
                 self._hold_if_current(generation, dataclasses.replace(climb, t_start=time.monotonic()))
         except LinkError as exc:
-            self.last_error = str(exc)
-            log.warning("%s", exc)
+            self._refused(exc)
             self._hold_if_current(generation, None)
+
+    def _refused(self, exc: LinkError) -> None:
+        """A flight phase the command worker could not complete: the caller has long returned, so the
+        refusal is logged and kept in `last_error` for the loop to see."""
+        self.last_error = str(exc)
+        log.warning("%s", exc)
 
     def land(self, duration_s: float) -> None:
         """MAV_CMD_NAV_LAND at the current spot (the autopilot's own descent speed); returns at once."""
@@ -681,8 +686,7 @@ class MavlinkLink:
             self._require(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan, what="land")
             self._hold_if_current(generation, None)
         except LinkError as exc:
-            self.last_error = str(exc)
-            log.warning("%s", exc)
+            self._refused(exc)
 
     def stop(self) -> None:
         """Controlled stop: stop streaming and disarm (refused by the autopilot while airborne)."""
@@ -696,8 +700,7 @@ class MavlinkLink:
         try:
             self.disarm()
         except LinkError as exc:
-            self.last_error = str(exc)
-            log.warning("%s", exc)
+            self._refused(exc)
 
     def emergency_stop(self) -> None:
         """Force-disarm now (motors off even in flight; the vehicle falls) and latch this link."""
