@@ -62,6 +62,7 @@ class EmulatedVehicle:
         self.port = sock.getsockname()[1]
         self.airframe = airframe
         self.link = FaultyLink(faults, seed)
+        self.faults = faults  # the airframe's share of them (motor failure, battery sag) too
         self.codec = mavlink.MAVLink(_Outbox(self), system_id, mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.codec.robust_parsing = True
         self.signed = signing_key is not None
@@ -293,7 +294,6 @@ class MavlinkEmulator:
                 airframe = Airframe((north, east, down), 0.0, self._airframe_params, seed=self._seed * 1000 + i)
                 vehicle = EmulatedVehicle(i + 1, sock, airframe, self._autopilot_params, self._keys[i],
                                           self._faults[i], seed=self._seed * 1000 + i, flavour=self.flavour)
-                vehicle.faults = self._faults[i]
                 if self._gcs_ports[i] is not None:
                     vehicle.gcs_address = (self.host, self._gcs_ports[i])
                 self.vehicles.append(vehicle)
