@@ -141,6 +141,7 @@ class NatNetEmulator:
         self.command_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.command_socket.bind(("127.0.0.1", config.command_port))
         self.data_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.data_socket.bind(("127.0.0.1", 0))  # a first sendto would bind an unbound socket to 0.0.0.0
         self.keepalive_clients: dict[tuple[str, int], float] = {}
         self.outbox: collections.deque[tuple[float, bytes]] = collections.deque()
         self.start_s = time.monotonic()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from natnet import NatNetClient
 
-from cfswarm.mocap.emulator import EmulatorConfig, EmulatorProcess, ExtraBody
+from cfswarm.mocap.emulator import EmulatorConfig, EmulatorProcess, ExtraBody, NatNetEmulator
 from cfswarm.mocap.source import EventKind, MocapError
 
 
@@ -158,6 +158,17 @@ def test_frame_rate_up_to_360_hz(truth, start_emulator):
     # 360 +- 1 on an idle machine; a machine loaded 6x over its cores stalls the emulator for longer
     # than it catches up (MAX_LATE_S), yet still serves far above the 100 Hz default
     assert 200 < rate < 370
+
+
+def test_the_emulator_sockets_stay_on_loopback(truth):
+    emulator = NatNetEmulator(EmulatorConfig.on_free_ports(), truth)
+    try:
+        emulator.run(duration_s=0.5)  # frames have gone out of the data socket
+        assert emulator.frames_sent > 0
+        assert emulator.command_socket.getsockname()[0] == "127.0.0.1"
+        assert emulator.data_socket.getsockname()[0] == "127.0.0.1"  # not the 0.0.0.0 a bare sendto picks
+    finally:
+        emulator.close()
 
 
 @pytest.mark.parametrize("options, message", [
