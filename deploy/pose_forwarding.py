@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Mapping
+from typing import Any
 
 from cfswarm.deploy.radio.base import LinkError, VehicleLink
 from cfswarm.mocap.frame import MocapFrame
@@ -138,7 +139,7 @@ class MocapForwardingThread:
             self.events.append(event)
             self._call(self.on_event, event)
 
-    def _call(self, callback, value) -> None:
+    def _call(self, callback: Callable[[Any], None] | None, value: MocapFrame | MocapEvent) -> None:
         if callback is None:
             return
         try:
