@@ -129,7 +129,9 @@ class Posterior:
     c: np.ndarray
 
 
-def posterior(basis: KLBasis, sums_matrix: np.ndarray, sums_vector: np.ndarray, team_size, noise_var: float) -> Posterior:
+def posterior(
+    basis: KLBasis, sums_matrix: np.ndarray, sums_vector: np.ndarray, team_size: int | np.ndarray, noise_var: float
+) -> Posterior:
     """Posterior from un-normalised states; team_size (scalar or leading dims) is the N in c = sigma_n^2 / N."""
     root = np.sqrt(basis.eigenvalues)
     c = noise_var / np.broadcast_to(np.asarray(team_size, dtype=np.float64), sums_matrix.shape[:-2])

@@ -86,8 +86,8 @@ def run_sensor_array(config: SensorArrayConfig = SensorArrayConfig()) -> SensorA
         if round_:
             team.consensus(weights)
         coef = team.posterior().coef
-        spread.append(_rms_map(coef - coef.mean(axis=0), quadratic).mean() ** 0.5)
-        error.append(_rms_map(coef - central_coef, quadratic).max() ** 0.5)
+        spread.append(_mean_square_map(coef - coef.mean(axis=0), quadratic).mean() ** 0.5)
+        error.append(_mean_square_map(coef - central_coef, quadratic).max() ** 0.5)
         if round_ in config.snapshots:
             mean, std = team.maps(grid)
             corner_mean.append(mean[corner])
@@ -98,6 +98,6 @@ def run_sensor_array(config: SensorArrayConfig = SensorArrayConfig()) -> SensorA
     )
 
 
-def _rms_map(coef_difference: np.ndarray, quadratic: np.ndarray) -> np.ndarray:
+def _mean_square_map(coef_difference: np.ndarray, quadratic: np.ndarray) -> np.ndarray:
     """Mean square over the grid of each map difference Phi_G d, for d (S, E)."""
     return np.maximum(np.einsum("se,ef,sf->s", coef_difference, quadratic, coef_difference), 0.0)
