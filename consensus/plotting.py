@@ -4,14 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # not pyplot: drawing to a file must not switch the process's backend
 
-matplotlib.use("Agg")  # files only; never needs a display
-
-import matplotlib.pyplot as plt  # noqa: E402 - after choosing the backend
-import numpy as np  # noqa: E402
-
-from .sensor_array import SensorArrayResult  # noqa: E402
+from .sensor_array import SensorArrayResult
 
 _EXTENT = (-1.0, 1.0, -1.0, 1.0)
 
@@ -21,7 +17,7 @@ def plot_sensor_array(result: SensorArrayResult, path: str | Path) -> Path:
     mean and variance maps over consensus rounds, and the disagreement against rounds."""
     snapshots = sorted(set(result.config.snapshots))
     columns = max(len(snapshots), 4)
-    figure = plt.figure(figsize=(2.6 * columns, 11.0), layout="constrained")
+    figure = Figure(figsize=(2.6 * columns, 11.0), layout="constrained")
     grid = figure.add_gridspec(4, columns, height_ratios=[1.15, 1, 1, 1.05])
     mean_limits = (min(result.truth.min(), result.centralised_mean.min()), max(result.truth.max(), result.centralised_mean.max()))
 
@@ -74,5 +70,4 @@ def plot_sensor_array(result: SensorArrayResult, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=110)
-    plt.close(figure)
     return path
