@@ -73,17 +73,21 @@ class SwarmEstimator:
         self.yaw_bias_deg += self.rng.normal(0.0, YAW_BIAS_WALK_DEG * np.sqrt(dt), self.yaw_bias_deg.shape)
 
     def measure_position(self, index: int, position, std_dev: float) -> None:
-        """One external position, a Kalman update on each axis."""
+        """One external position, a Kalman update on each axis (plain floats: three axes are too few
+        for numpy to pay off, and this runs for every mocap packet)."""
         r = max(float(std_dev), 1e-4) ** 2
-        p00, p01, p11 = self.p00[index], self.p01[index], self.p11[index]
-        s = p00 + r
-        k0, k1 = p00 / s, p01 / s
-        innovation = np.asarray(position, dtype=float) - self.position[index]
-        self.position[index] += k0 * innovation
-        self.velocity[index] += k1 * innovation
-        self.p11[index] = p11 - k1 * p01
-        self.p00[index] = (1 - k0) * p00
-        self.p01[index] = (1 - k0) * p01
+        rows = (self.position[index].tolist(), self.velocity[index].tolist(), self.p00[index].tolist(),
+                self.p01[index].tolist(), self.p11[index].tolist())
+        for axis, (pos, vel, p00, p01, p11) in enumerate(zip(*rows)):
+            s = p00 + r
+            k0, k1 = p00 / s, p01 / s
+            innovation = float(position[axis]) - pos
+            rows[0][axis] = pos + k0 * innovation
+            rows[1][axis] = vel + k1 * innovation
+            rows[2][axis] = (1 - k0) * p00
+            rows[3][axis] = (1 - k0) * p01
+            rows[4][axis] = p11 - k1 * p01
+        self.position[index], self.velocity[index], self.p00[index], self.p01[index], self.p11[index] = rows
 
     def measure_yaw(self, index: int, measured_yaw_deg: float, true_yaw_deg: float) -> None:
         """extpose's orientation pins the yaw estimate to the measurement."""
