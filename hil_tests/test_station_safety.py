@@ -27,9 +27,10 @@ from cfswarm.deploy.virtual import FaultConfig
 pytestmark = pytest.mark.slow
 
 
-def short_config(duration_s: float = 3.0, **safety):
+def short_config(duration_s: float = 3.0, land_duration_s: float = 1.0, **safety):
     cfg = load_config(default_dry_run_config_path())
-    mission = dataclasses.replace(cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0, land_duration_s=1.0)
+    mission = dataclasses.replace(cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0,
+                                  land_duration_s=land_duration_s)
     return dataclasses.replace(cfg, mission=mission, safety=dataclasses.replace(cfg.safety, **safety))
 
 
@@ -141,7 +142,7 @@ def test_ctrl_c_lands_everyone_and_a_second_stops_the_motors_and_replay_reproduc
         if at_step(output, 2) and "first" not in pressed:
             pressed["first"] = output.t_ns
             os.kill(os.getpid(), signal.SIGINT)
-        if "first" in pressed and "second" not in pressed and output.t_ns - pressed["first"] > 400_000_000:
+        if "first" in pressed and "second" not in pressed and output.t_ns - pressed["first"] > 200_000_000:
             pressed["second"] = output.t_ns
             pressed["z_before_stop"] = [cf.true_position[2] for cf in lab.swarm.crazyflies]
             os.kill(os.getpid(), signal.SIGINT)
@@ -152,7 +153,9 @@ def test_ctrl_c_lands_everyone_and_a_second_stops_the_motors_and_replay_reproduc
             time.sleep(0.05)
         pressed["flying"] = [cf.is_flying for cf in lab.swarm.crazyflies]
 
-    summary = fly_virtual(short_config(duration_s=4.0), log_path, toc_cache, press, after=motors_off)
+    # A slow landing, so that the second Ctrl-C surely comes while they are still well up in the air.
+    summary = fly_virtual(short_config(duration_s=4.0, land_duration_s=3.0), log_path, toc_cache, press,
+                          after=motors_off)
     assert summary.final_modes == {"cf1": "stopped", "cf2": "stopped", "cf3": "stopped"}, summary.events
     events = events_of(log_path)
     assert all(f"cf{i}: mission -> landing (operator: land all)" in events for i in (1, 2, 3))
