@@ -176,8 +176,9 @@ class Recorder:
                 self._dropped += 1
             return False
         self._queue.put((route, t_ns, message))
-        if depth >= self._max_depth:
-            self._max_depth = depth + 1
+        if depth >= self._max_depth:  # rare once the queue has been as deep as it gets: the lock is cheap
+            with self._lock:  # two producers must not overwrite a deeper maximum with their own
+                self._max_depth = max(self._max_depth, depth + 1)
         return True
 
     def _fits(self, route: _Route, message: Any) -> bool:
