@@ -21,7 +21,7 @@ from typing import Sequence
 from pymavlink.dialects.v20 import common as mavlink
 
 from cfswarm.deploy.mavlink_emulator.faults import FaultConfig, FaultyLink
-from cfswarm.deploy.mavlink_emulator.protocol import ArduCopterAutopilot, AutopilotParams, Px4Autopilot
+from cfswarm.deploy.mavlink_emulator.protocol import ArduCopterAutopilot, AutopilotParams, Px4Autopilot, VehicleCounters
 from cfswarm.deploy.mavlink_emulator.vehicle import Airframe, AirframeParams
 from cfswarm.deploy.radio import frames
 from cfswarm.deploy.radio.mavlink_link import advance_signing_clock, enable_signing, signing_clock_now
@@ -117,7 +117,7 @@ class EmulatedVehicle:
         return self.autopilot.mode_name
 
     @property
-    def counters(self):
+    def counters(self) -> VehicleCounters:
         return self.autopilot.counters
 
     def signing_counts(self) -> SigningCounts:

@@ -84,12 +84,12 @@ def signing_clock_now() -> int:
     return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
 
 
-def _reject_unsigned(mav, message_id: int) -> bool:
+def _reject_unsigned(mav: mavlink.MAVLink, message_id: int) -> bool:
     """pymavlink's allow-unsigned hook: accept nothing (its calls give us the unsigned count)."""
     return False
 
 
-def enable_signing(mav, secret: bytes, initial_timestamp: int, link_id: int = 0) -> None:
+def enable_signing(mav: mavlink.MAVLink, secret: bytes, initial_timestamp: int, link_id: int = 0) -> None:
     """Sign everything `mav` (a pymavlink MAVLink codec) sends and accept only well-signed packets.
 
     Also mends a pymavlink 2.4.50 flaw: check_signature() records a packet's timestamp for replay
@@ -104,7 +104,7 @@ def enable_signing(mav, secret: bytes, initial_timestamp: int, link_id: int = 0)
     signing.timestamp = initial_timestamp
     check = mav.check_signature
 
-    def check_then_record(msgbuf, src_system, src_component):
+    def check_then_record(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
         stream = (msgbuf[-13], src_system, src_component)  # (link id, system, component), as pymavlink keys it
         previous = signing.stream_timestamps.get(stream)
         if check(msgbuf, src_system, src_component):
@@ -118,7 +118,7 @@ def enable_signing(mav, secret: bytes, initial_timestamp: int, link_id: int = 0)
     mav.check_signature = check_then_record
 
 
-def advance_signing_clock(mav) -> None:
+def advance_signing_clock(mav: mavlink.MAVLink) -> None:
     """pymavlink only adds 1 per packet sent; keep the timestamp near real time (monotonic still), so a
     rebooted peer, which accepts a new stream at most 60 s behind its clock, still accepts ours."""
     mav.signing.timestamp = max(mav.signing.timestamp, signing_clock_now())
