@@ -72,9 +72,8 @@ class StatusView:
                  f"{max(mission, 0.0):5.1f} / {schedule.steps * schedule.step_ns / 1e9:.0f} s  "
                  f"step {station.state.next_step}/{schedule.steps}")
         table = Table(title=title, expand=False)
-        for column in ("agent", "mode", "verdict", "position m", "battery", "latency", "mocap age", "fused",
-                       "action"):
-            table.add_column(column)
+        for column in ("agent", "mode", "verdict", "x y z (m)", "battery", "link", "mocap", "fused", "action"):
+            table.add_column(column, no_wrap=True)
         for i, name in enumerate(station.names):
             track = output.tracks[name]
             mode = station.modes[i].value
@@ -82,9 +81,9 @@ class StatusView:
             action = self._actions.get(i)
             table.add_row(
                 name, Text(mode, style=MODE_STYLES.get(mode, "")), output.verdicts[i].value,
-                "-" if track.position is None else "(" + ", ".join(f"{v:5.2f}" for v in track.position) + ")",
+                "-" if track.position is None else " ".join(f"{v:+.2f}" for v in track.position),
                 _fmt(inputs.vehicles[i].battery_v, ".2f", " V"), _fmt(latency, ".0f", " ms"),
                 _fmt(track.age_ms, ".0f", " ms"), str(self._samples.get(i, 0)),
-                "-" if action is None else f"({action[0]:+.2f}, {action[1]:+.2f})",
+                "-" if action is None else f"{action[0]:+.2f} {action[1]:+.2f}",
             )
         return Group(table, Text("\n".join(self._recent) or "no events yet", style="dim"))
