@@ -72,7 +72,7 @@ def test_uploaded_poly4d_trajectory_is_flown(swarm, connect, mocap):
         assert not vcf.is_flying
 
 
-def test_trajectory_memory_reads_back_what_was_written(swarm, connect):
+def test_trajectory_memory_reads_back_what_was_written(swarm, connect, raw_link):
     vcf = swarm.crazyflies[0]
     with connect(swarm.uris[0]) as scf:
         memory = scf.cf.mem.get_mems(MemoryElement.TYPE_TRAJ)[0]
@@ -83,6 +83,10 @@ def test_trajectory_memory_reads_back_what_was_written(swarm, connect):
         assert memory.write_data_sync()
     raw_bytes = bytes(vcf.memory.trajectory[: 3 * 132])
     assert struct.unpack_from("<32ff", raw_bytes, 132)[0] == 1.0 and struct.unpack_from("<32ff", raw_bytes, 132)[32] == 2.0
+    raw = raw_link(swarm.uris[0])  # mem read, p4/c1, in chunks of at most 24 bytes
+    chunks = [raw.request(4, 1, struct.pack("<BIB", 0, addr, 24)) for addr in range(0, 3 * 132, 24)]
+    assert all(c[:6] == struct.pack("<BIB", 0, addr, 0) for c, addr in zip(chunks, range(0, 3 * 132, 24)))
+    assert b"".join(c[6:] for c in chunks)[: 3 * 132] == raw_bytes
 
 
 def test_velocity_streaming_then_watchdogs_level_out_and_lock(swarm, connect, mocap):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import struct
 import time
 
+import pytest
 from cflib.crazyflie.log import LogConfig
 from cflib.crazyflie.syncLogger import SyncLogger
 
@@ -131,3 +132,21 @@ def test_timestamp_wraps_at_24_bits(raw, swarm):
             stamps.append(reply[2][1] | reply[2][2] << 8 | reply[2][3] << 16)
     assert any(b < a for a, b in zip(stamps, stamps[1:])), stamps  # wrapped
     assert max(stamps) < 1 << 24
+
+
+def test_locsrv_echoes_the_last_extpose_and_extpos(raw, swarm):
+    vcf = swarm.crazyflies[0]
+    raw.send(6, 1, struct.pack("<B7f", 8, 1.5, -0.5, 0.25, 0.0, 0.0, 0.38268343, 0.92387953))  # yaw 45 deg
+    raw.request(5, 1, bytes((RESET,)))
+    names = ("locSrv.x", "locSrv.y", "locSrv.z", "locSrv.qz", "locSrv.qw")
+    items = b"".join(struct.pack("<BH", 0x77, _toc_id(vcf, n)) for n in names)
+    raw.request(5, 1, bytes((CREATE, 6)) + items)
+    raw.request(5, 1, bytes((START, 6, 5)))
+    reply = None
+    while reply is None or reply[:2] != (5, 2):
+        reply = raw.receive(1.0)
+        assert reply is not None
+    values = struct.unpack_from("<5f", reply[2], 4)
+    assert values == pytest.approx((1.5, -0.5, 0.25, 0.38268343, 0.92387953), abs=1e-6)
+    raw.send(6, 0, struct.pack("<fff", 2.0, 2.0, 2.0))
+    assert swarm.wait_until(lambda: list(vcf.last_ext_position) == [2.0, 2.0, 2.0], 1.0)
