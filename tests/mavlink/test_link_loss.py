@@ -54,6 +54,26 @@ def test_swarm_connects_in_parallel(start_emulator):
         swarm.close_all()
 
 
+def test_swarm_connects_the_vehicles_at_the_same_time(start_emulator):
+    """Without latency six connects in a row also finish within the bound above; with 0.5 s each way a
+    heartbeat wait lasts at least 1 s, and the six waits must overlap."""
+
+    class TimedLink(MavlinkLink):
+        def connect(self, timeout_s: float) -> None:
+            self.connect_span = [time.monotonic(), None]
+            super().connect(timeout_s)
+            self.connect_span[1] = time.monotonic()
+
+    emulator = start_emulator(6, faults=FaultConfig(uplink_latency_ms=500.0, downlink_latency_ms=500.0))
+    swarm = MavlinkSwarm([TimedLink(f"mav{i + 1}", url, i + 1) for i, url in enumerate(emulator.urls)])
+    try:
+        swarm.connect_all(10.0)
+        spans = [link.connect_span for link in swarm.links]
+        assert max(start for start, _ in spans) < min(end for _, end in spans), spans
+    finally:
+        swarm.close_all()
+
+
 def test_swarm_names_every_vehicle_that_failed(start_emulator):
     emulator = start_emulator(2)
     links = [MavlinkLink("good", emulator.urls[0], 1), MavlinkLink("wrong-id", emulator.urls[1], 7)]
