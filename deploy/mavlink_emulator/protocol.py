@@ -292,12 +292,18 @@ class Px4Autopilot:
     def _takeoff(self, altitude: float, now: float) -> int:
         if not self.armed:
             return mavlink.MAV_RESULT_DENIED
-        # param7 is an AMSL altitude on a real PX4; with only a local frame here it is the height.
+        self._start_climb(altitude)
+        self.mode = TAKEOFF
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _start_climb(self, altitude: float) -> None:
+        """Climb straight up from here to MAV_CMD_NAV_TAKEOFF's param7, or the default takeoff height.
+
+        param7 is an AMSL altitude on a real autopilot; with only a local frame here it is the height.
+        """
         height = altitude if _is_set(altitude) and altitude > 0 else self.params.takeoff_height_m
         self.hold_position = self.airframe.estimated_position.copy()
         self.takeoff_target_z = -height
-        self.mode = TAKEOFF
-        return mavlink.MAV_RESULT_ACCEPTED
 
     def _set_interval(self, message_id: int, interval_us: float) -> int:
         if message_id not in self.intervals or not _is_set(interval_us):
@@ -481,9 +487,7 @@ class ArduCopterAutopilot(Px4Autopilot):
     def _takeoff(self, altitude: float, now: float) -> int:
         if not self.armed or self.mode != OFFBOARD:
             return mavlink.MAV_RESULT_DENIED  # ArduCopter takes off by command in GUIDED only
-        height = altitude if _is_set(altitude) and altitude > 0 else self.params.takeoff_height_m
-        self.hold_position = self.airframe.estimated_position.copy()
-        self.takeoff_target_z = -height
+        self._start_climb(altitude)  # and stays in GUIDED while it climbs
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _setpoint_failsafe(self, now: float) -> None:
