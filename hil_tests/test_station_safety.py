@@ -165,3 +165,37 @@ def test_ctrl_c_lands_everyone_and_a_second_stops_the_motors_and_replay_reproduc
     report = replay(log_path)
     assert report.identical, report.divergence
     assert summary.policy_steps == 3 == report.steps  # steps 0, 1, 2, then everyone landed
+
+
+class Collide:
+    """A policy that drives the first two agents straight at each other, full throttle, every step."""
+
+    name = "collide"
+
+    def reset(self, seed=None) -> None:
+        """Stateless."""
+
+    def act(self, observation):
+        actions = np.zeros(observation.positions.shape)
+        towards = observation.positions[1] - observation.positions[0]
+        actions[0] = towards / np.linalg.norm(towards)
+        actions[1] = -actions[0]
+        return actions
+
+
+def test_the_separation_filter_keeps_two_agents_driven_at_each_other_apart(tmp_path, toc_cache):
+    from cfswarm.policy.observation import ObservationSpec
+
+    cfg = short_config(duration_s=3.0, min_separation_m=0.6)
+    log_path = tmp_path / "separation.mcap"
+    starts = [(-0.5, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 1.5, 0.0)]
+    summary = fly_virtual(cfg, log_path, toc_cache, policy=(Collide(), ObservationSpec()), start_positions=starts)
+    assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
+    with FlightLog.open(log_path) as log:
+        tracker = [m.data["agents"] for m in log.messages([topics.TRACKER])]
+        setpoints = [m.data["agents"] for m in log.messages([topics.SETPOINT])]
+    gaps = [np.hypot(*np.subtract(a["cf1"]["position"][:2], a["cf2"]["position"][:2]))
+            for a in tracker if a["cf1"]["mode"] == "mission"]
+    assert gaps[0] > 0.9 and min(gaps) > 0.6 - 0.05, min(gaps)
+    limited = [s["cf1"].get("limited_by", []) for s in setpoints if s.get("cf1", {}).get("mode") == "velocity"]
+    assert any("separation" in reasons for reasons in limited)
