@@ -113,7 +113,7 @@ def _recover_hint(path: Path) -> str:
 class FlightLog:
     """An open flight log. Use as a context manager or call close()."""
 
-    def __init__(self, path: Path, stream: Any, reader: SeekingReader, summary: Any) -> None:
+    def __init__(self, path: Path, stream: BinaryIO, reader: SeekingReader, summary: Summary) -> None:
         self.path = path
         self._stream = stream
         self._reader = reader

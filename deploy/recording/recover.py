@@ -13,7 +13,7 @@ from pathlib import Path
 
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, DataEnd, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, DataEnd, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -84,7 +84,7 @@ class _Copier:
         self.first: int | None = None
         self.last: int | None = None
 
-    def copy(self, record) -> None:
+    def copy(self, record: McapRecord) -> None:
         writer = self.writer
         if isinstance(record, Schema) and record.id not in self.schema_ids:
             self.schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
