@@ -5,14 +5,20 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from cfswarm.mocap.emulator import free_udp_port
+from cfswarm.mocap.emulator import EmulatorConfig
 from cfswarm.mocap.frame import BodyPose
 from cfswarm.mocap.libmotioncapture_source import LibMotionCaptureSource, MocapConfig
 from cfswarm.mocap.truth import TruthBoard
 
 
+def _two_free_ports() -> tuple[int, int]:
+    """Two distinct free ports: two probes in a row may be handed the same one."""
+    config = EmulatorConfig.on_free_ports()
+    return config.command_port, config.data_port
+
+
 def test_command_serves_fixed_bodies_to_the_real_client():
-    command_port, data_port = free_udp_port(), free_udp_port()
+    command_port, data_port = _two_free_ports()
     emulator = subprocess.Popen(
         [sys.executable, "-m", "cfswarm", "mocap-emulator", "--body", "cf1=1,2,0.5", "--body", "cf2=-1,0,0.25",
          "--rename", "cf2=cf2b", "--command-port", str(command_port), "--data-port", str(data_port),
@@ -41,7 +47,7 @@ def test_command_refuses_bad_options_with_the_reason():
 def test_command_serves_a_running_swarms_truth_board():
     board = TruthBoard.create(["cf1", "cf2"])
     board.write({"cf1": BodyPose((0.25, 0.5, 0.75)), "cf2": BodyPose((1.0, 1.0, 0.0))})
-    command_port, data_port = free_udp_port(), free_udp_port()
+    command_port, data_port = _two_free_ports()
     emulator = subprocess.Popen(
         [sys.executable, "-m", "cfswarm", "mocap-emulator", "--truth-block", board.block_name,
          "--command-port", str(command_port), "--data-port", str(data_port), "--duration", "20"],
