@@ -75,7 +75,13 @@ class GPStateMessage:
         return out
 
     def validate(self, dim: int) -> None:
-        """Raise MessageError unless this is a version-1 state of basis dimension `dim` with finite sums."""
+        """Raise MessageError unless this is a version-1 state of basis dimension `dim` with finite,
+        positive semi-definite sums."""
+        self._validate_structure(dim)
+        self._validate_positive_semidefinite()
+
+    def _validate_structure(self, dim: int) -> None:
+        """The cheap checks: integer header, version, shapes, finite values, sample count."""
         if not all(isinstance(v, (int, np.integer)) for v in (self.sender, self.sample_count, self.t_ns, self.version)):
             raise MessageError("malformed", "sender, sample_count, t_ns and version must be integers")
         if self.version != PROTOCOL_VERSION:
@@ -95,11 +101,23 @@ class GPStateMessage:
             raise MessageError("non_finite", f"sender {self.sender} sent NaN or inf")
         if self.sample_count < 0:
             raise MessageError("malformed", f"sender {self.sender} sent a negative sample count")
-        # Sums of Phi Phi^T, mixed with non-negative weights, are PSD; anything else would break the
-        # Cholesky factor of every node it reached. Tolerance: round-off of the sums' own size.
-        eigenvalues = np.linalg.eigvalsh(self.matrix())
-        if eigenvalues[0] < -1e-9 * max(1.0, float(eigenvalues[-1])):
-            raise MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {eigenvalues[0]:.3g}")
+
+    def _validate_positive_semidefinite(self) -> None:
+        """Sums of Phi Phi^T, mixed with non-negative weights, are PSD; anything else would break the
+        Cholesky factor of every node it reached.
+
+        The test is a Cholesky factorisation of the matrix shifted by 1e-9 times its largest diagonal
+        entry (a lower bound of its largest eigenvalue, so the tolerance is never looser than 1e-9 of
+        the sums' own size): four times cheaper than the eigenvalues, and it runs on every message a
+        node receives.
+        """
+        matrix = self.matrix()
+        shift = 1e-9 * max(1.0, float(np.max(np.diag(matrix))))
+        try:
+            np.linalg.cholesky(matrix + shift * np.eye(len(matrix)))
+        except np.linalg.LinAlgError:
+            smallest = float(np.linalg.eigvalsh(matrix)[0])  # only for the message, on the rare failure
+            raise MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {smallest:.3g}") from None
 
     def encode(self) -> bytes:
         dim = self.dim
