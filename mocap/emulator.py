@@ -229,7 +229,10 @@ class NatNetEmulator:
         # Draw noise for every frame, dropped or not, so that a seed gives the same noise sequence
         # whatever the drop pattern.
         dropped = self.rng.random() < self.config.drop_probability
-        truth = self.truth.read()
+        try:
+            truth = self.truth.read()
+        except TimeoutError:
+            return  # the simulator stalled mid-write: this frame is lost, as a camera frame can be
         served = []
         for body in self.bodies:
             pose = body.static_pose if body.truth_name is None else truth[body.truth_name]
