@@ -194,7 +194,7 @@ JSON_TOPICS: Mapping[str, JsonTopic] = MappingProxyType(
                         "agents": _per_agent(
                             _object(
                                 {
-                                    "mode": {"enum": ["velocity", "position", "hover", "land", "stop"]},
+                                    "mode": {"enum": ["velocity", "position", "hover", "takeoff", "land", "stop"]},
                                     "velocity": _VEC3,
                                     "position": _VEC3,
                                     "yaw_deg": _NUMBER,
