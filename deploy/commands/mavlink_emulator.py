@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from cfswarm.deploy.mavlink_emulator import FaultConfig, MavlinkEmulator
     from cfswarm.deploy.radio.mavlink_link import load_signing_keys
 
+    board = None
     try:
         faults = FaultConfig.parse(args.faults)
         keys = None
@@ -47,16 +48,20 @@ def run(args: argparse.Namespace) -> int:
                 raise ValueError(f"{args.signing_key_file} holds {len(loaded)} keys for {args.count} vehicles; "
                                  "write one key per vehicle or a single key for all")
             keys = loaded * args.count if len(loaded) == 1 else loaded
-        board = None
         if args.truth_block:
             from cfswarm.mocap.truth import TruthBoard
-            board = TruthBoard.attach(args.truth_block)
+            try:
+                board = TruthBoard.attach(args.truth_block)
+            except FileNotFoundError:
+                raise ValueError(f"no truth board {args.truth_block!r}; is the virtual swarm running?") from None
         bodies = args.bodies.split(",") if args.bodies else None
         emulator = MavlinkEmulator(args.count, args.base_port, args.host, signing_keys=keys, truth_board=board,
                                    body_names=bodies, faults=faults, seed=args.seed,
                                    flavour=args.flavour, gcs_ports=args.gcs_port)
         emulator.start()
     except (ValueError, OSError) as exc:
+        if board is not None:
+            board.close()
         print(f"mavlink-emulator: {exc}", file=sys.stderr)
         return 2
     signed = "signed" if keys else "unsigned"

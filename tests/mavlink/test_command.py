@@ -54,6 +54,8 @@ def test_command_refuses_bad_options(tmp_path, capsys):
         (["--count", "1", "--host", "192.0.2.1"], "loopback only"),
         (["--count", "1", "--faults", "uplink_loss=2"], "probability"),
         (["--count", "1", "--signing-key-file", str(tmp_path / "missing.key")], "cannot read signing key file"),
+        (["--count", "1", "--truth-block", "no_such_board"],
+         "no truth board 'no_such_board'; is the virtual swarm running?"),
     ):
         parsed = build_parser().parse_args(["mavlink-emulator", *args, "--duration", "0.1"])
         assert parsed.run(parsed) == 2
