@@ -11,8 +11,8 @@ pymavlink, MAVLink 2 only. Each link owns one pymavlink connection and three thr
 
 Mapping of the Crazyflie-shaped calls (documented here because MAVLink has no exact twins):
 - takeoff (PX4): stream a position hold at the current spot for `offboard_warmup_s` (PX4 denies OFFBOARD
-  before > 2 Hz for >= 1 s), switch to OFFBOARD, arm, then ramp the target up to `height_m` over
-  `duration_s`. ArduPilot: GUIDED, arm, MAV_CMD_NAV_TAKEOFF to `height_m`, then hold there.
+  before > 2 Hz for >= 1 s; a denial is retried while the stream runs, for `offboard_retry_s`), switch
+  to OFFBOARD, arm, then ramp the target up to `height_m` over `duration_s`. ArduPilot: GUIDED, arm, MAV_CMD_NAV_TAKEOFF to `height_m`, then hold there.
 - land: MAV_CMD_NAV_LAND; the autopilot descends at its own speed (`duration_s` is not honoured) and
   disarms on touchdown; setpoint streaming stops once the command is accepted.
 - stop: a normal disarm. Autopilots refuse it in the air, which is why it is the *controlled* stop.
@@ -319,6 +319,7 @@ class MavlinkLink:
         pose_message: str = "vision",
         link_timeout_s: float = 2.0,
         offboard_warmup_s: float = 1.2,
+        offboard_retry_s: float = 3.0,
         keep_alive_timeout_s: float = 1.0,
         command_timeout_s: float = 0.5,
         command_retries: int = 4,
@@ -344,6 +345,7 @@ class MavlinkLink:
         self._pose_message = pose_message
         self._link_timeout_s = link_timeout_s
         self._warmup_s = offboard_warmup_s
+        self._offboard_retry_s = offboard_retry_s
         self._keep_alive_timeout_s = keep_alive_timeout_s
         self._command_timeout_s = command_timeout_s
         self._command_retries = command_retries
@@ -649,7 +651,7 @@ class MavlinkLink:
                     time.sleep(0.02)
             if not self._current(sequence):
                 return
-            self.set_external_control_mode()
+            self._enter_external_control(sequence)
             if not self._current(sequence):
                 return
             self.arm()
@@ -662,6 +664,19 @@ class MavlinkLink:
         except LinkError as exc:
             self._refused(exc)
             self._hold_if_current(generation, None)
+
+    def _enter_external_control(self, sequence: int) -> None:
+        """PX4 counts the stream's second by its own clock, so a stall on either side can make it deny
+        OFFBOARD after our warm-up; retry while the stream runs, as a ground station operator would."""
+        deadline = time.monotonic() + self._offboard_retry_s
+        while True:
+            try:
+                self.set_external_control_mode()
+                return
+            except LinkError:
+                if time.monotonic() > deadline or not self._current(sequence):
+                    raise
+                time.sleep(0.25)
 
     def _refused(self, exc: LinkError) -> None:
         """A flight phase the command worker could not complete: the caller has long returned, so the
