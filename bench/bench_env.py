@@ -23,14 +23,13 @@ import os
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_variable] = "1"  # one core, set before numpy loads
 
-import argparse  # noqa: E402
-import time  # noqa: E402
-import warnings  # noqa: E402
+import argparse
+import time
+import warnings
 
-import numpy as np  # noqa: E402
-
-from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig  # noqa: E402
-from cfswarm.policy.physics import PhysicsParams, physics_step  # noqa: E402
+import numpy as np
+from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig
+from cfswarm.policy.physics import PhysicsParams, physics_step
 
 N_AGENTS = 3
 

@@ -26,12 +26,11 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from cfswarm.policy.observation import Observation
+from cfswarm.policy.physics import PhysicsParams
 from scipy.ndimage import maximum_filter
 from scipy.optimize import linear_sum_assignment
 from scipy.signal import fftconvolve
-
-from cfswarm.policy.observation import Observation
-from cfswarm.policy.physics import PhysicsParams
 
 
 class HoverPolicy:
@@ -88,14 +87,14 @@ class ClassicalSearchTrackPolicy:
 
     name = "classical"
 
-    def __init__(self, params: ClassicalParams = ClassicalParams(), physics: PhysicsParams = PhysicsParams()):
-        self.params = params
-        self.physics = physics
+    def __init__(self, params: ClassicalParams | None = None, physics: PhysicsParams | None = None):
+        self.params = params or ClassicalParams()
+        self.physics = physics or PhysicsParams()
 
     @classmethod
-    def for_environment(cls, noise_std: float, physics: PhysicsParams, params: ClassicalParams = ClassicalParams()):
+    def for_environment(cls, noise_std: float, physics: PhysicsParams, params: ClassicalParams | None = None):
         """The controller tuned for a sensor of `noise_std` and the given dynamics."""
-        return cls(replace(params, noise_std=noise_std), physics)
+        return cls(replace(params or ClassicalParams(), noise_std=noise_std), physics)
 
     def reset(self, seed: int | None = None) -> None:
         """Stateless: every step re-plans from the current maps."""

@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-
 from cfswarm.consensus import GPConfig, GPTeam, MapGrid, consensus_weights
 from cfswarm.policy.observation import ObservationSpec
 
@@ -19,7 +18,7 @@ if TYPE_CHECKING:
 class TeamBelief:
     """GP maps of every agent of B environments, (B, N, H, W)."""
 
-    def __init__(self, gp: "GPParams", spec: ObservationSpec, batch_size: int, n_agents: int):
+    def __init__(self, gp: GPParams, spec: ObservationSpec, batch_size: int, n_agents: int):
         if spec.half_size != 1.0:
             raise ValueError("the GP basis is built on the paper's workspace [-1, 1]^2 (half_size 1)")
         self.params = gp

@@ -13,7 +13,6 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
-
 from cfswarm.consensus import MapGrid, SignalField, comm_graph
 from cfswarm.policy.belief import TeamBelief
 from cfswarm.policy.observation import (
@@ -76,7 +75,7 @@ class EnvConfig:
             obstacle_radius=self.physics.obstacle_radius,
         )
 
-    def with_scenario(self, scenario: Scenario) -> "EnvConfig":
+    def with_scenario(self, scenario: Scenario) -> EnvConfig:
         return replace(self, scenario=scenario)
 
     def to_dict(self) -> dict:

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-
 from cfswarm.policy.env import EnvConfig
 from cfswarm.policy.networks import Actor, NetworkConfig
 from cfswarm.policy.observation import ObservationSpec
@@ -47,7 +46,7 @@ class PolicyMetadata:
     format_version: int = FORMAT_VERSION
 
     @classmethod
-    def for_training(cls, env: EnvConfig, network: NetworkConfig, training: dict) -> "PolicyMetadata":
+    def for_training(cls, env: EnvConfig, network: NetworkConfig, training: dict) -> PolicyMetadata:
         """Metadata of an actor trained on `env`; `training` holds the trainer's settings (JSON-able)
         and is stored with the environment's configuration under training["env"]."""
         return cls(

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from cfswarm.policy.reward import StepOutcome
 
 METRIC_NAMES = ("r_avg", "d_final", "cr_aa", "cr_ao")
@@ -33,11 +32,11 @@ class EpisodeMetrics:
         values = getattr(self, name)
         return float(np.std(values, ddof=1) / np.sqrt(len(values))) if len(values) > 1 else float("nan")
 
-    def first(self, count: int) -> "EpisodeMetrics":
+    def first(self, count: int) -> EpisodeMetrics:
         return EpisodeMetrics(*(getattr(self, f)[:count] for f in self.__dataclass_fields__))
 
     @staticmethod
-    def concatenate(parts: list["EpisodeMetrics"]) -> "EpisodeMetrics":
+    def concatenate(parts: list[EpisodeMetrics]) -> EpisodeMetrics:
         return EpisodeMetrics(
             *(np.concatenate([getattr(p, f) for p in parts]) for f in EpisodeMetrics.__dataclass_fields__)
         )

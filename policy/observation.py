@@ -62,7 +62,7 @@ class ObservationSpec:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ObservationSpec":
+    def from_dict(cls, data: dict) -> ObservationSpec:
         return cls(**{**data, "channels": tuple(data["channels"])})
 
 

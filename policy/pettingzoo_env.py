@@ -8,18 +8,20 @@ map-based baselines.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
+from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig
+from cfswarm.policy.observation import MEAN_CLIP, STD_CLIP, Observation
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig
-from cfswarm.policy.observation import Observation, STD_CLIP, MEAN_CLIP
-
 
 class TargetSearchParallelEnv(ParallelEnv):
-    metadata = {"name": "cfswarm_target_search_v0", "render_modes": []}
+    metadata: ClassVar[dict] = {"name": "cfswarm_target_search_v0", "render_modes": []}
 
-    def __init__(self, config: EnvConfig = EnvConfig()):
+    def __init__(self, config: EnvConfig | None = None):
+        config = config or EnvConfig()
         if config.map_mode == "none":
             raise ValueError("the PettingZoo env needs observations: use map_mode 'gp' or 'ground_truth'")
         self.config = config

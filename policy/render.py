@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig
 from cfswarm.policy.interface import Policy
 

@@ -13,8 +13,13 @@ from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
-
-from cfswarm.policy.export import FORMAT_NAME, FORMAT_VERSION, INPUT_NAMES, OUTPUT_NAME, file_sha256
+from cfswarm.policy.export import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    INPUT_NAMES,
+    OUTPUT_NAME,
+    file_sha256,
+)
 from cfswarm.policy.observation import Observation, ObservationSpec
 
 BACKENDS = ("torchscript", "onnx")
@@ -107,7 +112,7 @@ class ExportedPolicy:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", DeprecationWarning)  # torch >= 2.10 deprecates TorchScript
                 module = torch.jit.load(str(model_path), map_location="cpu").eval()
-        except Exception as error:  # torch raises RuntimeError or ValueError depending on the damage
+        except Exception as error:  # noqa: BLE001 - torch raises RuntimeError, ValueError, ... by damage
             raise PolicyFileError(f"{model_path}: not a TorchScript module ({error.__class__.__name__})") from None
 
         def run(image: np.ndarray, velocity: np.ndarray) -> np.ndarray:
@@ -124,7 +129,7 @@ class ExportedPolicy:
             raise PolicyFileError("the onnx backend needs onnxruntime: pip install 'cfswarm[onnx]'") from None
         try:
             session = onnxruntime.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
-        except Exception as error:  # onnxruntime raises its own exception types
+        except Exception as error:  # noqa: BLE001 - onnxruntime raises its own exception types
             raise PolicyFileError(f"{model_path}: not an ONNX model ({error.__class__.__name__})") from None
         names = tuple(i.name for i in session.get_inputs())
         if names != INPUT_NAMES:

@@ -28,7 +28,7 @@ class Scenario:
         return f"A{self.n_agents}T{self.n_targets}O{self.n_obstacles}"
 
     @classmethod
-    def parse(cls, name: str) -> "Scenario":
+    def parse(cls, name: str) -> Scenario:
         """`A3T3O2` -> Scenario(3, 3, 2); anything else is refused with the expected form."""
         match = _NAME.match(name.strip().upper())
         if match is None:

@@ -24,13 +24,18 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
     from pathlib import Path
 
-    from rich.console import Console
-
     from cfswarm.policy.env import EnvConfig, GPParams
-    from cfswarm.policy.evaluate import evaluate, make_policy, plot_results, results_table, write_csv
+    from cfswarm.policy.evaluate import (
+        evaluate,
+        make_policy,
+        plot_results,
+        results_table,
+        write_csv,
+    )
     from cfswarm.policy.reward import RewardParams
     from cfswarm.policy.runtime import PolicyFileError, PolicyMismatchError
     from cfswarm.policy.scenario import resolve_scenarios
+    from rich.console import Console
 
     console = Console(width=170)  # the table has 10 columns; never wrap it in a log
     if args.episodes < 1:

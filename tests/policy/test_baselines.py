@@ -1,9 +1,12 @@
 import numpy as np
 import pytest
-
 from cfswarm.consensus import GPConfig, GPTeam, MapGrid, SignalField
-from cfswarm.policy.baselines import ClassicalSearchTrackPolicy, HoverPolicy, RandomPolicy
-from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig
+from cfswarm.policy.baselines import (
+    ClassicalSearchTrackPolicy,
+    HoverPolicy,
+    RandomPolicy,
+)
+from cfswarm.policy.env import EnvConfig
 from cfswarm.policy.evaluate import run_episodes
 from cfswarm.policy.interface import Policy
 from cfswarm.policy.observation import ObservationSpec, build_observation
@@ -51,11 +54,11 @@ def test_evidence_map_rules_out_what_was_covered_and_not_what_was_not():
     assert on_path < -5.0 and abs(far_corner) < 0.5
 
 
-def _observation(positions, mean=None, obstacles=np.zeros((0, 2))):
+def _observation(positions, mean=None):
     n = len(positions)
     mean = np.zeros((n, 32, 32)) if mean is None else mean
     return build_observation(mean, np.ones_like(mean), np.array(positions, float), np.zeros((n, 2)),
-                             ~np.eye(n, dtype=bool), obstacles, SPEC)
+                             ~np.eye(n, dtype=bool), np.zeros((0, 2)), SPEC)
 
 
 def test_hungarian_sends_each_agent_to_a_different_candidate():

@@ -1,7 +1,6 @@
 import csv
 
 import pytest
-
 from cfswarm.deploy.cli import main
 
 

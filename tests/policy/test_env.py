@@ -1,10 +1,14 @@
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test
-
-from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig, sample_layout, SpawnParams
+from cfswarm.policy.env import (
+    BatchedTargetSearchEnv,
+    EnvConfig,
+    SpawnParams,
+    sample_layout,
+)
 from cfswarm.policy.pettingzoo_env import TargetSearchParallelEnv
 from cfswarm.policy.scenario import PAPER_TABLE1, Scenario, resolve_scenarios
+from pettingzoo.test import parallel_api_test
 
 
 def test_scenario_names_parse_and_refuse():
@@ -33,7 +37,8 @@ def test_episode_does_not_depend_on_batch_size_or_batch_cut():
     config = EnvConfig(episode_length=5)
     big = BatchedTargetSearchEnv(config, 4, seed=7)
     small = BatchedTargetSearchEnv(config, 2, seed=7, first_episode=2)
-    a, b = big.reset(), small.reset()
+    big.reset()
+    small.reset()
     np.testing.assert_array_equal(big.state.target_pos[2:], small.state.target_pos)
     actions = np.full((4, 3, 2), 0.3)
     for _ in range(5):

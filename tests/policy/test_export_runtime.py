@@ -4,7 +4,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-
 from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig
 from cfswarm.policy.export import PolicyMetadata, export_actor
 from cfswarm.policy.networks import Actor, NetworkConfig
@@ -29,7 +28,7 @@ def exported(tmp_path_factory):
 
 def observation(config, batch=2, seed=1):
     env = BatchedTargetSearchEnv(config, batch, seed)
-    obs = env.reset()
+    env.reset()
     return env.step(np.random.default_rng(seed).uniform(-1, 1, (batch, config.scenario.n_agents, 2))).observation
 
 
@@ -48,7 +47,7 @@ def test_torchscript_and_onnx_equal_eager_torch(exported):
 
 
 def test_metadata_sidecar_describes_the_contract(exported):
-    _, files, config = exported
+    _, files, _ = exported
     data = json.loads(files.metadata.read_text())
     assert data["format"] == "cfswarm-policy" and data["format_version"] == 1
     assert data["observation"]["image_size"] == SIZE and data["observation"]["channels"][2] == "agent_centric"

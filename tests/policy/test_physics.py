@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-
 from cfswarm.policy.physics import PhysicsParams, contact_forces, physics_step
 
 P = PhysicsParams()

@@ -1,8 +1,13 @@
 import numpy as np
 import pytest
-
 from cfswarm.policy.metrics import MetricsAccumulator
-from cfswarm.policy.reward import RewardParams, StepOutcome, assigned_distances, score_step, target_reward
+from cfswarm.policy.reward import (
+    RewardParams,
+    StepOutcome,
+    assigned_distances,
+    score_step,
+    target_reward,
+)
 
 R = RewardParams()
 
