@@ -98,8 +98,14 @@ def make_policy(cfg: FlightConfig, seed: int):
     """The mission's policy and the observation spec it reads: a baseline by name, or an exported file."""
     from cfswarm.policy.baselines import ClassicalSearchTrackPolicy, HoverPolicy, RandomPolicy
     from cfswarm.policy.observation import ObservationSpec
+    from cfswarm.policy.physics import PhysicsParams
 
-    baselines = {"classical": ClassicalSearchTrackPolicy, "hover": HoverPolicy, "random": lambda: RandomPolicy(seed)}
+    baselines = {
+        # the classical controller's matched filter is tuned to the sensor's noise
+        "classical": lambda: ClassicalSearchTrackPolicy.for_environment(cfg.mission.sigma_n, PhysicsParams()),
+        "hover": HoverPolicy,
+        "random": lambda: RandomPolicy(seed),
+    }
     if cfg.mission.policy in baselines:
         return baselines[cfg.mission.policy](), ObservationSpec()
     from cfswarm.policy.runtime import load_policy  # imports torch: only for an exported policy
