@@ -466,17 +466,18 @@ class VirtualCrazyflie:
 
     # the loop's hooks -----------------------------------------------------------------------
     def service(self, now: float, horizon: float | None = None) -> None:
-        """Delay lines, log timers and session expiry due by `horizon` (default now); refresh `deadline`.
+        """Delay lines due now, log timers due by `horizon` (default now), session expiry; refresh `deadline`.
 
-        The loop passes a horizon slightly ahead so that timers falling due within a millisecond of each
-        other are served in one turn instead of one wake-up each.
+        The loop passes a horizon slightly ahead so that log timers falling due within a millisecond of
+        each other are served in one turn instead of one wake-up each.
         """
         horizon = now if horizon is None else horizon
         while self._pending_calls:
             self._pending_calls.popleft()(now)
-        for data, address in self._uplink.pop_due(horizon):
+        # Delay lines release on time, never early: a latency fault is a lower bound.
+        for data, address in self._uplink.pop_due(now):
             self._dispatch(data, address, now)
-        for data, address in self._downlink.pop_due(horizon):
+        for data, address in self._downlink.pop_due(now):
             self._send_raw(data, address)
         uptime_ms = int((now - self.boot_time) * 1000)
         deadline = math.inf

@@ -159,29 +159,31 @@ class SwarmPhysics:
         rate_cmd = np.clip(rate_cmd, -lim.max_yaw_rate_dps, lim.max_yaw_rate_dps) * running
         self.yaw_rate_dps += (rate_cmd - self.yaw_rate_dps) * self._yaw_blend
 
-        # Dynamics.
-        velocity_before = self.velocity.copy()
+        # Dynamics, into new arrays that replace the old ones at the end: other threads read the true
+        # state at any moment and must never see a half-finished step (e.g. a vehicle below the floor).
         acc = self.thrust * (1.0 / lim.mass_kg) - self.velocity * (lim.drag_n_per_mps / lim.mass_kg)
         acc[:, 2] -= GRAVITY
-        self.velocity += acc * dt
-        self.position += self.velocity * dt
+        velocity = self.velocity + acc * dt
+        position = self.position + velocity * dt
 
         # Ground contact: touching down stops the vehicle; a fast one tumbles.
-        below = self.position[:, 2] <= self.ground_z
+        below = position[:, 2] <= self.ground_z
         if below.any():
-            self.impact_speed = np.where(below & (self.velocity[:, 2] < 0), -self.velocity[:, 2], 0.0)
-            self.position[below, 2] = self.ground_z[below]
-            self.velocity[below, 2] = np.maximum(self.velocity[below, 2], 0.0)
+            self.impact_speed = np.where(below & (velocity[:, 2] < 0), -velocity[:, 2], 0.0)
+            position[below, 2] = self.ground_z[below]
+            velocity[below, 2] = np.maximum(velocity[below, 2], 0.0)
             resting = below & (self.thrust[:, 2] <= mass_g)
-            self.velocity[resting] = 0.0
+            velocity[resting] = 0.0
             self.yaw_rate_dps[resting & ~running] = 0.0
         else:
             self.impact_speed = self._zeros
             resting = below
+        # What the accelerometer feels, the ground's push included.
+        self.acceleration = (velocity - self.velocity) * (1.0 / dt)
         self.on_ground = resting
         self.yaw_deg = (self.yaw_deg + self.yaw_rate_dps * dt + 180.0) % 360.0 - 180.0
-        # What the accelerometer feels, the ground's push included.
-        self.acceleration = (self.velocity - velocity_before) * (1.0 / dt)
+        self.velocity = velocity
+        self.position = position
 
         # Battery: current grows with thrust (power ~ thrust^1.5), the charge runs down.
         bat = self.battery

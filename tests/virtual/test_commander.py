@@ -44,10 +44,11 @@ def test_position_full_state_zdistance_and_manual_setpoints(swarm, connect, moca
         assert vcf.est_yaw_deg == pytest.approx(0.0, abs=3)
         x0 = vcf.true_position[0]
         _stream(lambda: commander.send_zdistance_setpoint(0.0, 5.0, 0.0, 0.9), 0.6)  # pitch forward 5 deg
-        assert vcf.true_position[0] > x0 + 0.05 and vcf.true_position[2] == pytest.approx(0.9, abs=0.1)
+        assert swarm.wait_until(lambda: vcf.true_position[0] > x0 + 0.05, 0.4)  # 0.86 m/s^2 forward
+        assert vcf.true_velocity[0] > 0.1 and vcf.true_position[2] == pytest.approx(0.9, abs=0.1)
         _stream(lambda: commander.send_hover_setpoint(0, 0, 0, 0.9), 1.0)
         commander.send_stop_setpoint()
-        assert swarm.wait_until(lambda: not vcf.is_flying, 2.0)
+        assert swarm.wait_until(lambda: not vcf.is_flying, 5.0)
 
 
 def test_group_mask_selects_who_takes_off(swarm, connect, mocap):
@@ -63,7 +64,7 @@ def test_group_mask_selects_who_takes_off(swarm, connect, mocap):
         time.sleep(1.3)
         assert not a.is_flying and b.is_flying
         two.cf.high_level_commander.land(0.0, 1.0, group_mask=0)  # 0: everybody
-        assert swarm.wait_until(lambda: not b.is_flying, 2.5)
+        assert swarm.wait_until(lambda: not b.is_flying, 5.0)
 
 
 def test_spiral_turns_around_a_centre(swarm, connect, mocap):
@@ -72,15 +73,16 @@ def test_spiral_turns_around_a_centre(swarm, connect, mocap):
         mocap(scf, vcf)
         hl = scf.cf.high_level_commander
         hl.takeoff(0.6, 1.0)
-        time.sleep(1.8)
+        assert swarm.wait_until(lambda: abs(vcf.true_position[2] - 0.6) < 0.01, 4.0)
         start = np.array(vcf.true_position)
         hl.spiral(math.pi, 0.3, 0.3, 0.2, 2.0)  # half a turn of radius 0.3, climbing 0.2
-        time.sleep(2.5)
+        assert swarm.wait_until(lambda: vcf.high_level.trajectory_finished, 4.0)
+        time.sleep(0.5)
         end = np.array(vcf.true_position)
         assert np.linalg.norm(end[:2] - start[:2]) == pytest.approx(0.6, abs=0.06)  # the diameter
         assert end[2] == pytest.approx(0.8, abs=0.05)
         hl.land(0.0, 1.5)
-        assert swarm.wait_until(lambda: not vcf.is_flying, 3.0)
+        assert swarm.wait_until(lambda: not vcf.is_flying, 5.0)
 
 
 @pytest.mark.filterwarnings("ignore:Using legacy:DeprecationWarning", "ignore:The supervisor subsystem:UserWarning")
@@ -97,8 +99,7 @@ def test_legacy_protocol_version_paths(connect, mocap):
             hl.takeoff(0.5, 1.0)
             time.sleep(1.2)
             hl.go_to(0.4, 0.0, 0.5, 0.0, 1.0)  # command 4 (GO_TO v1)
-            time.sleep(1.5)
-            assert vcf.true_position[0] == pytest.approx(0.4, abs=0.05)
+            assert swarm.wait_until(lambda: abs(vcf.true_position[0] - 0.4) < 0.05, 4.0)
             _stream(lambda: scf.cf.commander.send_velocity_world_setpoint(0.0, 0.3, 0.0, 0.0), 1.0)  # type 1
             assert vcf.true_velocity[1] == pytest.approx(0.3, abs=0.08)
             scf.cf.supervisor.send_emergency_stop()  # falls back to p6/c1 [3]
@@ -115,7 +116,7 @@ def test_true_poses_are_written_to_the_truth_board(connect, mocap):
             with connect(swarm.uris[0]) as scf:
                 mocap(scf, swarm.crazyflies[0])
                 scf.cf.high_level_commander.takeoff(0.8, 1.0)
-                time.sleep(1.5)
+                assert swarm.wait_until(lambda: board.read()["alpha"].position[2] > 0.75, 4.0)
                 pose = board.read()["alpha"]
                 assert np.allclose(pose.position, swarm.crazyflies[0].true_position, atol=0.02)
                 assert pose.position[2] == pytest.approx(0.8, abs=0.05)

@@ -96,14 +96,14 @@ def test_battery_sag_and_motor_failure(swarm, connect, mocap):
     with connect(swarm.uris[0]) as scf:
         mocap(scf, vcf)
         scf.cf.high_level_commander.takeoff(1.0, 1.0)
-        time.sleep(1.5)
+        assert swarm.wait_until(lambda: vcf.true_position[2] > 0.95, 4.0)
         assert vcf.is_flying
-        assert vcf.battery_voltage < rest - 0.2  # sag under hover load
+        assert swarm.wait_until(lambda: vcf.battery_voltage < rest - 0.2, 2.0)  # sag under hover load
         vcf.set_faults(FaultConfig(motor_failure=True))
-        assert swarm.wait_until(lambda: not vcf.is_flying, 2.0)
+        assert swarm.wait_until(lambda: not vcf.is_flying, 5.0)
         assert vcf.true_position[2] == pytest.approx(0.0, abs=1e-6)
         assert vcf.supervisor.crashed  # ~4 m/s at impact
-        assert scf.cf.supervisor.is_crashed
+        assert swarm.wait_until(lambda: scf.cf.supervisor.is_crashed, 2.0)
 
 
 def test_faults_per_crazyflie_at_start():

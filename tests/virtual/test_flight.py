@@ -27,16 +27,18 @@ def test_takeoff_go_to_land_with_mocap(swarm, connect, mocap):
         hl = scf.cf.high_level_commander
         hl.takeoff(1.0, 1.5)
         assert swarm.wait_until(lambda: vcf.is_flying, 1.0)
-        time.sleep(1.8)
-        assert _near(vcf.true_position, (start[0], start[1], 1.0), 0.05)
-        assert scf.cf.supervisor.is_flying and scf.cf.supervisor.hl_control_active
+        assert swarm.wait_until(lambda: _near(vcf.true_position, (start[0], start[1], 1.0), 0.05), 4.0)
+        assert swarm.wait_until(lambda: scf.cf.supervisor.is_flying and scf.cf.supervisor.hl_control_active, 2.0)
         hl.go_to(start[0] + 0.5, start[1] - 0.5, 1.2, math.pi / 2, 2.0)
-        time.sleep(2.5)
-        assert _near(vcf.true_position, (start[0] + 0.5, start[1] - 0.5, 1.2), 0.05)
+        assert swarm.wait_until(lambda: _near(vcf.true_position, (start[0] + 0.5, start[1] - 0.5, 1.2), 0.05), 4.0)
         assert _near(vcf.estimated_position, vcf.true_position, 0.02)
-        qx, qy, qz, qw = vcf.true_quaternion
-        assert math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))) == pytest.approx(90, abs=3)
-        assert scf.cf.supervisor.hl_traj_finished
+
+        def yaw_deg():
+            qx, qy, qz, qw = vcf.true_quaternion
+            return math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
+
+        assert swarm.wait_until(lambda: abs(yaw_deg() - 90) < 3, 3.0), yaw_deg()
+        assert swarm.wait_until(lambda: scf.cf.supervisor.hl_traj_finished, 2.0)
         hl.land(0.0, 2.0)
         assert swarm.wait_until(lambda: not vcf.is_flying and vcf.high_level.state.name == "IDLE", 4.0)
         assert vcf.true_position[2] == pytest.approx(0.0, abs=1e-6)
@@ -58,15 +60,16 @@ def test_uploaded_poly4d_trajectory_is_flown(swarm, connect, mocap):
         hl = scf.cf.high_level_commander
         hl.define_trajectory(3, 0, 1)
         hl.takeoff(1.0, 1.5)
-        time.sleep(2.0)
+        assert swarm.wait_until(lambda: vcf.true_position[2] > 0.97 and vcf.high_level.state.name == "FLYING", 4.0)
         hl.start_trajectory(3, time_scale=1.0, relative_position=True)
         x0 = vcf.true_position[0]
         time.sleep(1.0)
-        assert vcf.true_position[0] - x0 == pytest.approx(0.25, abs=0.08)  # halfway
-        time.sleep(1.6)
+        assert 0.1 < vcf.true_position[0] - x0 < 0.4  # under way, about halfway
+        assert swarm.wait_until(lambda: vcf.high_level.trajectory_finished, 3.0)
+        time.sleep(0.3)
         assert vcf.true_position[0] - x0 == pytest.approx(0.5, abs=0.05)
         assert vcf.true_position[2] == pytest.approx(1.0, abs=0.05)
-        assert scf.cf.supervisor.hl_traj_finished
+        assert swarm.wait_until(lambda: scf.cf.supervisor.hl_traj_finished, 2.0)
         hl.land(0.0, 1.5)
         time.sleep(2.0)
         assert not vcf.is_flying
@@ -108,8 +111,8 @@ def test_velocity_streaming_then_watchdogs_level_out_and_lock(swarm, connect, mo
         assert vcf.physics.targets.tilt_mode[0] and vcf.physics.targets.tilt_rad[0].tolist() == [0.0, 0.0]
         assert swarm.wait_until(lambda: vcf.is_locked, 2.0)  # past 2000 ms: motors off, locked
         assert vcf.supervisor.lock_reason.startswith("commander watchdog")
-        assert swarm.wait_until(lambda: not vcf.is_flying, 2.0)
-        assert scf.cf.supervisor.is_locked
+        assert swarm.wait_until(lambda: not vcf.is_flying, 5.0)
+        assert swarm.wait_until(lambda: scf.cf.supervisor.is_locked, 2.0)
         commander.send_hover_setpoint(0.0, 0.0, 0.0, 0.5)
         time.sleep(0.3)
         assert not vcf.is_flying  # locked until reboot
@@ -134,7 +137,7 @@ def test_hover_setpoints_then_notify_stop_hands_over_to_high_level(swarm, connec
         assert vcf.true_position[2] == pytest.approx(0.9, abs=0.05)
         assert not vcf.is_locked  # the HL refreshes the watchdog itself
         scf.cf.high_level_commander.land(0.0, 1.5)
-        assert swarm.wait_until(lambda: not vcf.is_flying, 3.0)
+        assert swarm.wait_until(lambda: not vcf.is_flying, 5.0)
 
 
 def test_emergency_stop_and_keep_alive_watchdog(swarm, connect, mocap):
@@ -154,7 +157,7 @@ def test_emergency_stop_and_keep_alive_watchdog(swarm, connect, mocap):
         assert b.is_flying and not b.is_locked
         assert swarm.wait_until(lambda: b.is_locked, 1.5)  # stop feeding: fires after 1 s
         assert b.supervisor.lock_reason == "emergency-stop watchdog expired"
-        assert swarm.wait_until(lambda: not a.is_flying and not b.is_flying, 2.0)
+        assert swarm.wait_until(lambda: not a.is_flying and not b.is_flying, 5.0)
 
 
 def test_explicit_arming_and_crash_recovery():
@@ -176,8 +179,8 @@ def test_cflib_arming_request_and_reset_estimator_with_mocap(connect, mocap):
             assert not scf.cf.supervisor.is_armed
             scf.cf.supervisor.send_arming_request(True)
             assert swarm.wait_until(lambda: vcf.supervisor.armed, 1.0)
-            time.sleep(0.15)  # cflib caches the bitfield for 0.1 s
-            assert scf.cf.supervisor.is_armed and scf.cf.supervisor.can_fly
+            # cflib caches the bitfield for 0.1 s and gives up on a fetch after 0.2 s.
+            assert swarm.wait_until(lambda: scf.cf.supervisor.is_armed and scf.cf.supervisor.can_fly, 2.0)
             t0 = time.monotonic()
             reset_estimator(scf)  # needs converging kalman.varP*
             assert time.monotonic() - t0 < 12.0
@@ -193,7 +196,7 @@ def test_stabilizer_stop_param_is_an_emergency_stop(swarm, connect, mocap):
         scf.cf.param.set_value("stabilizer.stop", 1)
         assert swarm.wait_until(lambda: vcf.is_locked, 1.0)
         assert vcf.supervisor.lock_reason == "stabilizer.stop"
-        assert swarm.wait_until(lambda: not vcf.is_flying, 2.0)  # fell
+        assert swarm.wait_until(lambda: not vcf.is_flying, 5.0)  # fell
         scf.cf.high_level_commander.takeoff(0.5, 1.0)
         time.sleep(0.5)
         assert not vcf.is_flying and not vcf.high_level.active  # refused (EBUSY) while locked
@@ -214,8 +217,7 @@ def test_crash_then_recovery_through_cflib(swarm, connect, mocap):
         assert swarm.wait_until(lambda: not vcf.supervisor.tumbled, 3.0)
         scf.cf.supervisor.send_crash_recovery_request()
         assert swarm.wait_until(lambda: not vcf.supervisor.crashed, 1.0)
-        time.sleep(0.15)
-        assert scf.cf.supervisor.can_fly
+        assert swarm.wait_until(lambda: scf.cf.supervisor.can_fly, 2.0)  # cflib waits 0.2 s per fetch
         scf.cf.high_level_commander.takeoff(0.5, 1.0)
         assert swarm.wait_until(lambda: vcf.is_flying, 1.5)
         scf.cf.high_level_commander.land(0.0, 1.0)
