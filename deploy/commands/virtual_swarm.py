@@ -44,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         base = FaultConfig.parse(args.fault).replace(**_link_overrides(args))
         faulty = {int(i) for i in args.faulty.split(",") if i.strip()} or set(range(args.count))
+        if not faulty <= set(range(args.count)):
+            raise ValueError(f"--faulty {args.faulty!r}: indexes are 0..{args.count - 1}")
         schedule = FaultSchedule.parse(args.at, args.count)
     except ValueError as exc:
         print(f"virtual-swarm: {exc}", file=sys.stderr)
