@@ -7,6 +7,7 @@ and E float64 (the sums vector). About 6.9 KB for E = 40.
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 
@@ -44,6 +45,15 @@ def upper_size(dim: int) -> int:
     return dim * (dim + 1) // 2
 
 
+@functools.lru_cache(maxsize=8)
+def _upper_indices(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.triu_indices(dim), built once per dimension: every message of a round needs them."""
+    rows, cols = np.triu_indices(dim)
+    rows.flags.writeable = False
+    cols.flags.writeable = False
+    return rows, cols
+
+
 @dataclass(frozen=True, eq=False)
 class GPStateMessage:
     """sender's un-normalised GP state: sums_upper (E(E+1)/2,), vector (E,), the number of its own
@@ -58,7 +68,7 @@ class GPStateMessage:
 
     @classmethod
     def from_state(cls, sender: int, sample_count: int, matrix: np.ndarray, vector: np.ndarray, t_ns: int) -> "GPStateMessage":
-        rows, cols = np.triu_indices(matrix.shape[-1])
+        rows, cols = _upper_indices(matrix.shape[-1])
         return cls(int(sender), int(sample_count), np.array(matrix[rows, cols]), np.array(vector), int(t_ns))
 
     @property
@@ -66,12 +76,17 @@ class GPStateMessage:
         return int(np.size(self.vector))
 
     def matrix(self) -> np.ndarray:
-        """The symmetric (E, E) sums matrix."""
+        """The symmetric (E, E) sums matrix (read-only: built once, for validate and merge alike)."""
+        return self._full_matrix
+
+    @functools.cached_property
+    def _full_matrix(self) -> np.ndarray:
         dim = self.dim
-        rows, cols = np.triu_indices(dim)
+        rows, cols = _upper_indices(dim)
         out = np.zeros((dim, dim))
         out[rows, cols] = self.sums_upper
         out[cols, rows] = self.sums_upper
+        out.flags.writeable = False
         return out
 
     def validate(self, dim: int) -> None:
