@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cfswarm.consensus.gp import GPConfig
+from cfswarm.consensus.basis import kl_basis
+from cfswarm.consensus.gp import GPConfig, grid_projector, posterior
 from cfswarm.consensus.graph import comm_graph, metropolis_weights
 from cfswarm.consensus.grid import MapGrid
 from cfswarm.consensus.node import GPNode
@@ -52,7 +53,9 @@ class ConsensusNodes:
     def __init__(self, n_agents: int, noise_var: float, grid: MapGrid, rounds: int = 1,
                  transports: list[Transport] | None = None):
         roster = range(n_agents)
-        self.nodes = [GPNode(i, roster, config=GPConfig(noise_var=noise_var)) for i in roster]
+        self.basis = kl_basis()
+        self.config = GPConfig(noise_var=noise_var)
+        self.nodes = [GPNode(i, roster, basis=self.basis, config=self.config) for i in roster]
         bus = InProcessBus()
         self.transports = transports or [InProcessTransport(bus, i) for i in roster]
         self.grid = grid
@@ -71,11 +74,14 @@ class ConsensusNodes:
             for i in np.flatnonzero(graph.active):
                 neighbours = {int(j): float(graph.weights[i, j]) for j in np.flatnonzero(graph.adjacency[i])}
                 merged[i] += self.nodes[i].receive_and_merge(self.transports[i], neighbours)
-        maps = [node.maps(self.grid) for node in self.nodes]
+        matrices = np.stack([node.sums.matrix for node in self.nodes])
+        vectors = np.stack([node.sums.vector for node in self.nodes])
+        # every node's maps in one batched call: the same per-agent BLAS/LAPACK calls as node.maps(),
+        # so bit-identical, without N times the Python overhead
+        post = posterior(self.basis, matrices, vectors, team, self.config.noise_var)
+        mean, std = grid_projector(self.basis, self.grid).maps(post, self.config.var_mode)
         return Beliefs(
-            mean=np.stack([m for m, _ in maps]), std=np.stack([s for _, s in maps]),
+            mean=mean, std=std,
             samples=np.array([int(node.sums.samples) for node in self.nodes]),
-            matrices=np.stack([node.sums.matrix for node in self.nodes]),
-            vectors=np.stack([node.sums.vector for node in self.nodes]),
-            merged=merged,
+            matrices=matrices, vectors=vectors, merged=merged,
         )
