@@ -57,7 +57,11 @@ def _upper_indices(dim: int) -> tuple[np.ndarray, np.ndarray]:
 @dataclass(frozen=True, eq=False)
 class GPStateMessage:
     """sender's un-normalised GP state: sums_upper (E(E+1)/2,), vector (E,), the number of its own
-    samples fused so far, and the sender's time t_ns when the state was taken."""
+    samples fused so far, and the sender's time t_ns when the state was taken.
+
+    A message is immutable, its arrays included (decode and from_state make them read-only): its full
+    matrix and its positive-semidefinite check are computed once, however many nodes receive it.
+    """
 
     sender: int
     sample_count: int
@@ -69,7 +73,7 @@ class GPStateMessage:
     @classmethod
     def from_state(cls, sender: int, sample_count: int, matrix: np.ndarray, vector: np.ndarray, t_ns: int) -> "GPStateMessage":
         rows, cols = _upper_indices(matrix.shape[-1])
-        return cls(int(sender), int(sample_count), np.array(matrix[rows, cols]), np.array(vector), int(t_ns))
+        return cls(int(sender), int(sample_count), _read_only(matrix[rows, cols]), _read_only(vector), int(t_ns))
 
     @property
     def dim(self) -> int:
@@ -93,7 +97,8 @@ class GPStateMessage:
         """Raise MessageError unless this is a version-1 state of basis dimension `dim` with finite,
         positive semi-definite sums."""
         self._validate_structure(dim)
-        self._validate_positive_semidefinite()
+        if self._not_positive_semidefinite is not None:
+            raise self._not_positive_semidefinite
 
     def _validate_structure(self, dim: int) -> None:
         """The cheap checks: integer header, version, shapes, finite values, sample count."""
@@ -117,14 +122,16 @@ class GPStateMessage:
         if self.sample_count < 0:
             raise MessageError("malformed", f"sender {self.sender} sent a negative sample count")
 
-    def _validate_positive_semidefinite(self) -> None:
-        """Sums of Phi Phi^T, mixed with non-negative weights, are PSD; anything else would break the
-        Cholesky factor of every node it reached.
+    @functools.cached_property
+    def _not_positive_semidefinite(self) -> MessageError | None:
+        """The not_psd refusal, or None for a PSD sums matrix. Sums of Phi Phi^T, mixed with
+        non-negative weights, are PSD; anything else would break the Cholesky factor of every node it
+        reached.
 
         The test is a Cholesky factorisation of the matrix shifted by 1e-9 times its largest diagonal
         entry (a lower bound of its largest eigenvalue, so the tolerance is never looser than 1e-9 of
-        the sums' own size): four times cheaper than the eigenvalues, and it runs on every message a
-        node receives.
+        the sums' own size): four times cheaper than the eigenvalues, and it runs once per message,
+        however many nodes receive it.
         """
         matrix = self.matrix()
         shift = 1e-9 * max(1.0, float(np.max(np.diag(matrix))))
@@ -132,7 +139,8 @@ class GPStateMessage:
             np.linalg.cholesky(matrix + shift * np.eye(len(matrix)))
         except np.linalg.LinAlgError:
             smallest = float(np.linalg.eigvalsh(matrix)[0])  # only for the message, on the rare failure
-            raise MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {smallest:.3g}") from None
+            return MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {smallest:.3g}")
+        return None
 
     def encode(self) -> bytes:
         dim = self.dim
@@ -156,5 +164,12 @@ class GPStateMessage:
         expected = _HEADER.size + (upper_size(dim) + dim) * _FLOAT.itemsize
         if len(payload) != expected:
             raise MessageError("malformed", f"{len(payload)} bytes, expected {expected} for E = {dim}")
-        body = np.frombuffer(payload, dtype=_FLOAT, offset=_HEADER.size).astype(np.float64)
+        body = _read_only(np.frombuffer(payload, dtype=_FLOAT, offset=_HEADER.size))
         return cls(sender, sample_count, body[: upper_size(dim)], body[upper_size(dim) :], t_ns, version)
+
+
+def _read_only(values: np.ndarray) -> np.ndarray:
+    """A read-only copy (a message's arrays never change, so what is derived from them can be cached)."""
+    out = np.array(values, dtype=np.float64)
+    out.flags.writeable = False
+    return out

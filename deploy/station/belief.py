@@ -17,6 +17,7 @@ from cfswarm.consensus.basis import kl_basis
 from cfswarm.consensus.gp import GPConfig, grid_projector, posterior
 from cfswarm.consensus.graph import comm_graph, metropolis_weights
 from cfswarm.consensus.grid import MapGrid
+from cfswarm.consensus.message import GPStateMessage, MessageError
 from cfswarm.consensus.node import GPNode
 from cfswarm.consensus.transport import InProcessBus, InProcessTransport, Transport
 from cfswarm.deploy.station.sensing import SensorReadings
@@ -47,6 +48,18 @@ class Beliefs:
     merged: np.ndarray  # (N,) messages each node merged this step
 
 
+def _decode_once(payload: bytes, decoded: dict[bytes, GPStateMessage | bytes]) -> GPStateMessage | bytes:
+    """Every neighbour of a sender receives the same payload: decode it once per round, so that its
+    matrix and its PSD check are built once too. Undecodable bytes go to the node as they are, and it
+    refuses and counts them itself."""
+    if payload not in decoded:
+        try:
+            decoded[payload] = GPStateMessage.decode(payload)
+        except MessageError:
+            decoded[payload] = payload
+    return decoded[payload]
+
+
 class ConsensusNodes:
     """The consensus stage: `step(readings, graph, t_ns)` fuses, exchanges, merges and predicts maps."""
 
@@ -71,9 +84,12 @@ class ConsensusNodes:
         for _ in range(self.rounds):
             for i in np.flatnonzero(graph.active):
                 self.nodes[i].publish(self.transports[i], t_ns)
+            decoded: dict[bytes, GPStateMessage | bytes] = {}
             for i in np.flatnonzero(graph.active):
                 neighbours = {int(j): float(graph.weights[i, j]) for j in np.flatnonzero(graph.adjacency[i])}
-                merged[i] += self.nodes[i].receive_and_merge(self.transports[i], neighbours)
+                payloads = self.transports[i].receive(neighbours.keys())
+                messages = [_decode_once(payload, decoded) for payload in payloads]
+                merged[i] += self.nodes[i].merge(messages, neighbours)
         matrices = np.stack([node.sums.matrix for node in self.nodes])
         vectors = np.stack([node.sums.vector for node in self.nodes])
         # every node's maps in one batched call: the same per-agent BLAS/LAPACK calls as node.maps(),
