@@ -60,7 +60,7 @@ class GPStateMessage:
     samples fused so far, and the sender's time t_ns when the state was taken.
 
     A message is immutable, its arrays included (decode and from_state make them read-only): its full
-    matrix and its positive-semidefinite check are computed once, however many nodes receive it.
+    matrix and its validation are computed once, however many nodes receive it.
     """
 
     sender: int
@@ -96,9 +96,21 @@ class GPStateMessage:
     def validate(self, dim: int) -> None:
         """Raise MessageError unless this is a version-1 state of basis dimension `dim` with finite,
         positive semi-definite sums."""
-        self._validate_structure(dim)
-        if self._not_positive_semidefinite is not None:
-            raise self._not_positive_semidefinite
+        verdicts = self._verdicts
+        if dim not in verdicts:
+            try:
+                self._validate_structure(dim)
+                self._validate_positive_semidefinite()
+                verdicts[dim] = None
+            except MessageError as error:
+                verdicts[dim] = error
+        if verdicts[dim] is not None:
+            raise verdicts[dim]
+
+    @functools.cached_property
+    def _verdicts(self) -> dict[int, MessageError | None]:
+        """validate()'s outcome by basis dimension: a message is immutable, so it is checked once."""
+        return {}
 
     def _validate_structure(self, dim: int) -> None:
         """The cheap checks: integer header, version, shapes, finite values, sample count."""
@@ -122,11 +134,9 @@ class GPStateMessage:
         if self.sample_count < 0:
             raise MessageError("malformed", f"sender {self.sender} sent a negative sample count")
 
-    @functools.cached_property
-    def _not_positive_semidefinite(self) -> MessageError | None:
-        """The not_psd refusal, or None for a PSD sums matrix. Sums of Phi Phi^T, mixed with
-        non-negative weights, are PSD; anything else would break the Cholesky factor of every node it
-        reached.
+    def _validate_positive_semidefinite(self) -> None:
+        """Sums of Phi Phi^T, mixed with non-negative weights, are PSD; anything else would break the
+        Cholesky factor of every node it reached.
 
         The test is a Cholesky factorisation of the matrix shifted by 1e-9 times its largest diagonal
         entry (a lower bound of its largest eigenvalue, so the tolerance is never looser than 1e-9 of
@@ -139,8 +149,7 @@ class GPStateMessage:
             np.linalg.cholesky(matrix + shift * np.eye(len(matrix)))
         except np.linalg.LinAlgError:
             smallest = float(np.linalg.eigvalsh(matrix)[0])  # only for the message, on the rare failure
-            return MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {smallest:.3g}")
-        return None
+            raise MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {smallest:.3g}") from None
 
     def encode(self) -> bytes:
         dim = self.dim
