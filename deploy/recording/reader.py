@@ -17,17 +17,17 @@ from typing import Any, BinaryIO, Callable, Iterable, Iterator
 
 import numpy as np
 import orjson
+from cfswarm.deploy.recording import recorder
+from mcap.data_stream import ReadDataStream
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import McapError
-from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Chunk, Message, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import get_chunk_data_stream
 from mcap.summary import Summary
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from zstandard import ZstdError
-
-from cfswarm.deploy.recording import recorder
 
 # What the mcap package raises on bytes that are not a valid MCAP stream (zstd: a damaged chunk body).
 _FORMAT_ERRORS = (McapError, struct.error, EOFError, ValueError, OSError, ZstdError)
@@ -96,14 +96,42 @@ def _in_log_time_order(stream: BinaryIO, summary: Summary, channel_ids: set[int]
     for i, chunk_index in enumerate(chunks):
         stream.seek(chunk_index.chunk_start_offset + 1 + 8)  # past the record's opcode and length
         chunk = Chunk.read(ReadDataStream(stream))
-        pending += [r for r in breakup_chunk(chunk, validate_crc=True)
-                    if isinstance(r, Message) and r.channel_id in channel_ids
-                    and (start_ns is None or r.log_time >= start_ns) and (end_ns is None or r.log_time < end_ns)]
+        pending += [r for r in _chunk_messages(chunk, channel_ids)
+                    if (start_ns is None or r.log_time >= start_ns) and (end_ns is None or r.log_time < end_ns)]
         pending.sort(key=lambda m: m.log_time)
         horizon = chunks[i + 1].message_start_time if i + 1 < len(chunks) else None
         released = len(pending) if horizon is None else bisect.bisect_left(pending, horizon, key=lambda m: m.log_time)
         yield from pending[:released]
         del pending[:released]
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_messages(chunk: Chunk, channel_ids: set[int]) -> list[Message]:
+    """The Message records of `channel_ids` in a chunk, in file order (the chunk's CRC checked).
+
+    Why not mcap's breakup_chunk: it builds a record object field by field for every record, the large
+    map and scene messages a replay never reads included; one struct unpack per record skips those.
+    """
+    data_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = data_stream.read(size)
+    messages = []
+    offset = 0
+    while offset < size:
+        opcode, length = _RECORD_HEAD.unpack_from(data, offset)
+        offset += _RECORD_HEAD.size
+        end = offset + length
+        if end > size:
+            raise McapError(f"a chunk record at byte {offset} claims {length} bytes, past the chunk's end ({size})")
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, offset)
+            if channel_id in channel_ids:
+                messages.append(Message(channel_id=channel_id, log_time=log_time, data=data[offset + _MESSAGE_HEAD.size:end],
+                                        publish_time=publish_time, sequence=sequence))
+        offset = end
+    return messages
 
 
 def _recover_hint(path: Path) -> str:
