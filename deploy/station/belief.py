@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from cfswarm.consensus.basis import kl_basis
 from cfswarm.consensus.gp import GPConfig, grid_projector, posterior
 from cfswarm.consensus.graph import comm_graph, metropolis_weights
