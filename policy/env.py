@@ -148,6 +148,14 @@ class BatchedTargetSearchEnv:
     def n_agents(self) -> int:
         return self.config.scenario.n_agents
 
+    def rng_states(self) -> list[dict]:
+        """The environments' generator states, so that a checkpointed run resumes the same episodes."""
+        return [rng.bit_generator.state for rng in self._rngs]
+
+    def set_rng_states(self, states: list[dict]) -> None:
+        for rng, state in zip(self._rngs, states, strict=True):
+            rng.bit_generator.state = state
+
     def reset(self, seed: int | None = None) -> Observation | None:
         """New layouts for all B environments (seed given: restart every generator from it)."""
         if seed is not None:

@@ -304,7 +304,7 @@ def save_checkpoint(path: Path, config: TrainConfig, learner: Learner, buffer: R
         "buffer": buffer.state_dict(),
         "run": asdict(run),
         "rng": rng.bit_generator.state,
-        "env_rngs": [g.bit_generator.state for g in env._rngs],
+        "env_rngs": env.rng_states(),
         "torch_rng": torch.get_rng_state(),
     }, tmp)
     tmp.replace(path)  # an interrupted save never leaves a half-written checkpoint behind
@@ -329,11 +329,11 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     spec = env_config.observation_spec
     env = BatchedTargetSearchEnv(env_config, batch_size=config.n_envs, seed=config.seed)
     n_agents = env.n_agents
+    torch.manual_seed(config.seed)  # before the networks are built: their initial weights are drawn
     learner = Learner.create(config, n_agents, device)
     buffer = ReplayBuffer(config.buffer_size, config.n_envs, n_agents, env_config.scenario.n_obstacles,
                           config.image_size)
     rng = np.random.default_rng([config.seed, 7])
-    torch.manual_seed(config.seed)
     run = RunState()
 
     checkpoint_path = out / CHECKPOINT_NAME
@@ -346,8 +346,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
         buffer.load_state_dict(saved["buffer"])
         run = RunState(**saved["run"])
         rng.bit_generator.state = saved["rng"]
-        for g, state in zip(env._rngs, saved["env_rngs"]):
-            g.bit_generator.state = state
+        env.set_rng_states(saved["env_rngs"])
         torch.set_rng_state(saved["torch_rng"])
     (out / "config.json").write_text(json.dumps(asdict(config), indent=2) + "\n")
 

@@ -48,6 +48,14 @@ def test_interrupted_run_resumes_to_the_same_state(tmp_path):
     assert np.array_equal(a["buffer"]["maps"], b["buffer"]["maps"])
 
 
+def test_the_same_seed_trains_the_same_networks_twice_in_one_process(tmp_path):
+    train(TINY, tmp_path / "a", progress=False, stop_at=80)
+    train(TINY, tmp_path / "b", progress=False, stop_at=80)
+    a = load_checkpoint(tmp_path / "a" / CHECKPOINT_NAME, torch.device("cpu"))["networks"]["actor"]
+    b = load_checkpoint(tmp_path / "b" / CHECKPOINT_NAME, torch.device("cpu"))["networks"]["actor"]
+    assert all(torch.equal(a[key], b[key]) for key in a)
+
+
 def test_resume_refuses_another_configuration(tmp_path):
     train(TINY, tmp_path, progress=False, stop_at=40)
     with pytest.raises(ValueError, match="another configuration"):
