@@ -88,6 +88,22 @@ class ExportedPolicy:
             raise PolicyFileError(f"{path}: observation spec in the metadata is unreadable ({error})") from None
         self.action_scale = float(metadata["action"]["scale"])
         self._run = self._load_model(Path(f"{path}.{'onnx' if backend == 'onnx' else 'pt'}"))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Two calls at load time: TorchScript's profiling executor optimises the module over its first
+        two runs (about 130 ms measured), which would otherwise land on a flight's first policy steps."""
+        size = self.spec.image_size
+        image = np.zeros((1, len(self.spec.channels), size, size), dtype=np.float32)
+        velocity = np.zeros((1, self.spec.velocity_dim), dtype=np.float32)
+        try:
+            for _ in range(2):
+                self._run(image, velocity)
+        except Exception as error:  # noqa: BLE001 - torch and onnxruntime raise their own types
+            raise PolicyFileError(
+                f"{self.path}: the model does not accept the inputs its metadata describes "
+                f"({error.__class__.__name__}); re-export it"
+            ) from None
 
     def _load_model(self, model_path: Path):
         entry = self.metadata["files"].get(self.backend)
