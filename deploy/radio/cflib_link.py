@@ -218,16 +218,17 @@ class CflibLink:
     def store_persistent(self, name: str, timeout_s: float = 2.0) -> None:
         """Stores the parameter's current value in the Crazyflie's flash; blocks."""
         cf = self._cf_connected()
-        pending = Pending(self.name, f"storing persistent parameter {name}", "No answer: check the link.")
-        cf.param.persistent_store(name, lambda _n, ok: pending.finish() if ok else pending.fail(
-            f"the Crazyflie refused to store {name}: is it a persistent parameter?"))
-        pending.wait(time.monotonic() + timeout_s)
+        self._persistent_command(cf.param.persistent_store, "storing", "store", name, timeout_s)
 
     def clear_persistent(self, name: str, timeout_s: float = 2.0) -> None:
+        """Clears the parameter's stored value, so it boots with its default again; blocks."""
         cf = self._cf_connected()
-        pending = Pending(self.name, f"clearing persistent parameter {name}", "No answer: check the link.")
-        cf.param.persistent_clear(name, lambda _n, ok: pending.finish() if ok else pending.fail(
-            f"the Crazyflie refused to clear {name}: is it a persistent parameter?"))
+        self._persistent_command(cf.param.persistent_clear, "clearing", "clear", name, timeout_s)
+
+    def _persistent_command(self, send, doing: str, verb: str, name: str, timeout_s: float) -> None:
+        pending = Pending(self.name, f"{doing} persistent parameter {name}", "No answer: check the link.")
+        send(name, lambda _n, ok: pending.finish() if ok else pending.fail(
+            f"the Crazyflie refused to {verb} {name}: is it a persistent parameter?"))
         pending.wait(time.monotonic() + timeout_s)
 
     def persistent_state(self, name: str, timeout_s: float = 2.0) -> PersistentParamState:
