@@ -25,37 +25,15 @@ import tempfile
 import threading
 import time
 
+from cfswarm.mocap.emulator import free_udp_port_range
+
 TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def free_base_port(count: int) -> int:
-    """A base port with `count` free UDP ports after it."""
-    for _ in range(50):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-        probe.close()
-        if base + count >= 65535:
-            continue
-        socks = []
-        try:
-            for i in range(count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range found")
 
 
 class SwarmProcess:
     def __init__(self, count: int):
         self.count = count
-        self.base = free_base_port(count)
+        self.base = free_udp_port_range(count)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "cfswarm", "virtual-swarm", "--count", str(count), "--base-port", str(self.base)],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)

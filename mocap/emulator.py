@@ -14,6 +14,7 @@ Serving rules that keep both real clients decoding (ecosystem.md A.2b):
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
 import multiprocessing as mp
 import select
@@ -104,6 +105,23 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+def free_udp_port_range(count: int) -> int:
+    """A base port such that base .. base + count - 1 on 127.0.0.1 are all free right now: for servers
+    that take consecutive ports (a virtual swarm, a MAVLink emulator) started as separate processes."""
+    for _ in range(50):
+        base = free_udp_port()
+        if base + count > 65536:
+            continue
+        with contextlib.ExitStack() as probes:
+            try:
+                for port in range(base, base + count):
+                    probes.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM)).bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return base
+    raise RuntimeError(f"no {count} consecutive free UDP ports on 127.0.0.1")
 
 
 @dataclass

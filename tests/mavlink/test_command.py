@@ -1,30 +1,16 @@
 """`cfswarm mavlink-emulator` as a process: serves its vehicles, reports them, refuses bad options."""
 
-import socket
 import subprocess
 import sys
 
 from cfswarm.deploy.radio.mavlink_link import MavlinkLink
-
-
-def _free_port_pair() -> int:
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
-            a.bind(("127.0.0.1", 0))
-            port = a.getsockname()[1]
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
-                try:
-                    b.bind(("127.0.0.1", port + 1))
-                except OSError:
-                    continue
-            return port
-    raise RuntimeError("no two free consecutive UDP ports")
+from cfswarm.mocap.emulator import free_udp_port_range
 
 
 def test_command_serves_signed_vehicles(tmp_path):
     key_file = tmp_path / "swarm.keys"
     key_file.write_text(bytes(range(32)).hex() + "\n" + bytes(range(32, 64)).hex() + "\n")
-    port = _free_port_pair()
+    port = free_udp_port_range(2)
     process = subprocess.Popen(
         [sys.executable, "-m", "cfswarm", "mavlink-emulator", "--count", "2", "--base-port", str(port),
          "--signing-key-file", str(key_file), "--duration", "20"],

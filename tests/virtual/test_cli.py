@@ -9,25 +9,7 @@ import subprocess
 import sys
 import time
 
-
-def _free_base_port(count: int) -> int:
-    for _ in range(50):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-        probe.close()
-        socks = []
-        try:
-            for i in range(count):
-                socks.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
-                socks[-1].bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
+from cfswarm.mocap.emulator import free_udp_port_range
 
 
 def _ping(port: int) -> bool:
@@ -44,7 +26,7 @@ def _ping(port: int) -> bool:
 
 
 def test_serves_count_crazyflies_prints_uris_and_stops_on_interrupt():
-    base = _free_base_port(3)
+    base = free_udp_port_range(3)
     proc = subprocess.Popen([sys.executable, "-m", "cfswarm", "virtual-swarm", "--count", "3", "--base-port",
                              str(base), "--latency-ms", "5", "--faulty", "2", "--at", "0.5:1:outage=1"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
