@@ -9,6 +9,13 @@ The critic's TD target, for a joint transition (o, v, a, r, o', v'):
 The actor loss replaces only agent i's action with the actor's (the paper), averaged over i:
     L_pi = -(1/N) sum_i Q(o, v, a^{-i}, pi(o^i, v^i)) + 1e-3 * mean(pre-tanh^2)
 The critic's image features do not depend on actions, so they are computed once per batch.
+
+Guided mode (`demonstrator = "classical"`), for a budget ~500x below the paper's: the classical
+search-and-track controller flies the warm-up and `demo_envs` of the B environments, and labels
+every visited state with its action a*, learner's states included (as DAgger does). The actor loss
+becomes TD3+BC's, with the weight w decayed like the exploration noise:
+    L_pi = -(1/N) sum_i Q_i / mean|Q_i| + w * mean ||pi(o^i, v^i) - a*^i||^2 + 1e-3 * mean(pre-tanh^2)
+Dividing by mean|Q| (no gradient) makes w mean the same at any return scale.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
 from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig, GPParams
 from cfswarm.policy.evaluate import run_episodes
 from cfswarm.policy.export import ExportedFiles, PolicyMetadata, export_actor
@@ -32,6 +40,7 @@ from cfswarm.policy.observation import Observation, build_observation
 from cfswarm.policy.scenario import Scenario
 
 CHECKPOINT_NAME = "checkpoint.pt"
+BEST_NAME = "best.pt"  # the actor of the best evaluation so far, exportable like a checkpoint
 METRICS_NAME = "metrics.csv"
 
 
@@ -63,6 +72,10 @@ class TrainConfig:
     noise_start: float = 0.3  # Gaussian exploration std, decayed linearly ...
     noise_end: float = 0.05
     noise_decay_fraction: float = 0.6  # ... over this fraction of the run
+    demonstrator: str = "none"  # "none": the paper's MADDPG; "classical": guided (module doc)
+    demo_weight_start: float = 0.0  # w of the guided actor loss, decayed linearly like the noise
+    demo_weight_end: float = 0.0
+    demo_envs: int = 0  # environments the demonstrator keeps flying (with noise) after the warm-up
     eval_every: int = 20_000  # transitions between evaluations (deterministic policy)
     eval_episodes: int = 20
     checkpoint_every: int = 50_000
@@ -77,6 +90,14 @@ class TrainConfig:
             )
         if self.buffer_size < self.batch_size or self.warmup_steps < self.batch_size:
             raise ValueError("buffer_size and warmup_steps must both hold at least one batch")
+        if self.demonstrator not in ("none", "classical"):
+            raise ValueError(f"demonstrator {self.demonstrator!r} is neither 'none' nor 'classical'")
+        if self.demonstrator == "classical" and self.map_mode != "gp":
+            raise ValueError("the classical demonstrator plans on GP maps: use map_mode = 'gp' with it")
+        if self.demonstrator == "none" and (self.demo_weight_start or self.demo_weight_end or self.demo_envs):
+            raise ValueError("demo_weight_start, demo_weight_end and demo_envs need demonstrator = 'classical'")
+        if not 0 <= self.demo_envs <= self.n_envs:
+            raise ValueError(f"demo_envs {self.demo_envs} must lie in [0, n_envs = {self.n_envs}]")
 
     def env_config(self) -> EnvConfig:
         return EnvConfig(
@@ -99,9 +120,18 @@ class TrainConfig:
         return cls(**data)
 
 
-def noise_std(config: TrainConfig, step: int) -> float:
+def decayed(config: TrainConfig, step: int, start: float, end: float) -> float:
+    """Linear from `start` to `end` over the first noise_decay_fraction of the run, then `end`."""
     progress = min(step / (config.noise_decay_fraction * config.total_steps), 1.0)
-    return config.noise_start + progress * (config.noise_end - config.noise_start)
+    return start + progress * (end - start)
+
+
+def noise_std(config: TrainConfig, step: int) -> float:
+    return decayed(config, step, config.noise_start, config.noise_end)
+
+
+def demo_weight(config: TrainConfig, step: int) -> float:
+    return decayed(config, step, config.demo_weight_start, config.demo_weight_end)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -117,7 +147,7 @@ class ReplayBuffer:
     """Per-step rows in B parallel streams; row t+1 of a stream is the next observation of row t.
 
     A row stores the GP mean/std maps (float16), positions, velocities, the neighbour mask, the
-    action taken and the reward that followed. Channel 2 of the image is re-rendered from positions
+    action taken, the demonstrator's action for that state (guided mode) and the reward that followed. Channel 2 of the image is re-rendered from positions
     at sample time (algorithm.md §7), so a 32x32 step of 3 agents costs about 12 KB. The last row of
     an episode holds the final observation and no action: it is a successor, never a start.
     """
@@ -131,6 +161,7 @@ class ReplayBuffer:
         self.neighbours = np.zeros(shape + (n_agents, n_agents), dtype=bool)
         self.obstacles = np.zeros(shape + (n_obstacles, 2), dtype=np.float32)
         self.actions = np.zeros(shape + (n_agents, 2), dtype=np.float32)
+        self.demo_actions = np.zeros(shape + (n_agents, 2), dtype=np.float32)
         self.rewards = np.zeros(shape, dtype=np.float32)
         self.has_action = np.zeros(self.rows, dtype=bool)
         self.written = 0  # rows written in total (the write pointer is written % rows)
@@ -147,8 +178,10 @@ class ReplayBuffer:
         self.written += 1
         return row
 
-    def add_action(self, row: int, actions: np.ndarray, rewards: np.ndarray) -> None:
+    def add_action(self, row: int, actions: np.ndarray, rewards: np.ndarray, demo_actions: np.ndarray | None = None) -> None:
         self.actions[row] = actions
+        if demo_actions is not None:
+            self.demo_actions[row] = demo_actions
         self.rewards[row] = rewards
         self.has_action[row] = True
 
@@ -174,13 +207,14 @@ class ReplayBuffer:
         return {
             "images": now.images, "velocities": now.velocities.astype(np.float32),
             "actions": self.actions[rows, streams], "rewards": self.rewards[rows, streams],
+            "demo_actions": self.demo_actions[rows, streams],
             "next_images": after.images, "next_velocities": after.velocities.astype(np.float32),
         }
 
     def state_dict(self) -> dict:
         return {name: getattr(self, name) for name in
-                ("maps", "positions", "velocities", "neighbours", "obstacles", "actions", "rewards", "has_action",
-                 "written")}
+                ("maps", "positions", "velocities", "neighbours", "obstacles", "actions", "demo_actions", "rewards",
+                 "has_action", "written")}
 
     def load_state_dict(self, state: dict) -> None:
         for name, value in state.items():
@@ -221,7 +255,7 @@ def stack_agents(images: torch.Tensor) -> torch.Tensor:
     return images.flatten(1, 2)
 
 
-def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig) -> dict[str, float]:
+def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig, demo_weight: float = 0.0) -> dict[str, float]:
     images, velocities, actions = batch["images"], batch["velocities"], batch["actions"]
     next_images, next_velocities = batch["next_images"], batch["next_velocities"]
     b, n = actions.shape[:2]
@@ -250,7 +284,14 @@ def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig
     for i in range(n):
         joint = torch.cat([actions[:, :i], own[:, i:i + 1], actions[:, i + 1:]], dim=1)
         q_values.append(learner.critic.head(critic_features, velocities.flatten(1), joint.flatten(1)))
-    actor_loss = -torch.stack(q_values).mean() + config.actor_regulariser * (pre**2).mean()
+    q_own = torch.stack(q_values)
+    regulariser = config.actor_regulariser * (pre**2).mean()
+    if demo_weight > 0.0:
+        imitation = ((own - batch["demo_actions"]) ** 2).sum(-1).mean()
+        actor_loss = -q_own.mean() / q_own.abs().mean().detach().clamp_min(1e-6) + demo_weight * imitation + regulariser
+    else:
+        imitation = torch.zeros(())
+        actor_loss = -q_own.mean() + regulariser
     learner.actor_optimizer.zero_grad()
     actor_loss.backward()
     torch.nn.utils.clip_grad_norm_(learner.actor.parameters(), config.grad_clip)
@@ -260,7 +301,8 @@ def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig
         for net, target_net in ((learner.actor, learner.actor_target), (learner.critic, learner.critic_target)):
             for p, p_target in zip(net.parameters(), target_net.parameters()):
                 p_target.lerp_(p, config.tau)
-    return {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "q_mean": q.mean().item()}
+    return {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "q_mean": q.mean().item(),
+            "imitation_loss": imitation.item()}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -292,6 +334,7 @@ class RunState:
     step: int = 0
     updates: int = 0
     episodes: int = 0
+    best_eval_r_avg: float = float("-inf")
     history: list[dict] = field(default_factory=list)
 
 
@@ -308,6 +351,29 @@ def save_checkpoint(path: Path, config: TrainConfig, learner: Learner, buffer: R
         "torch_rng": torch.get_rng_state(),
     }, tmp)
     tmp.replace(path)  # an interrupted save never leaves a half-written checkpoint behind
+
+
+def save_best_actor(path: Path, config: TrainConfig, actor: Actor, run: RunState) -> None:
+    """The actor alone, in the checkpoint's layout so that `export_checkpoint` reads it too."""
+    tmp = path.with_suffix(".tmp")
+    torch.save({"config": asdict(config), "networks": {"actor": actor.state_dict()}, "run": asdict(run)}, tmp)
+    tmp.replace(path)
+
+
+def behaviour_actions(config: TrainConfig, step: int, observation: Observation, actor: ActorPolicy,
+                      demo: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+    """The actions that collect experience. Warm-up: uniform, or the demonstrator's plus noise.
+    Then the actor's plus noise, except in the first `demo_envs` environments: the demonstrator's."""
+    shape = observation.positions.shape
+    if step < config.warmup_steps:
+        if demo is None:
+            return rng.uniform(-1.0, 1.0, shape)
+        actions = demo.copy()
+    else:
+        actions = actor.act(observation)
+        if demo is not None:
+            actions[: config.demo_envs] = demo[: config.demo_envs]
+    return np.clip(actions + rng.normal(0.0, noise_std(config, step), shape), -1, 1)
 
 
 def load_checkpoint(path: Path, device: torch.device) -> dict:
@@ -335,6 +401,8 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                           config.image_size)
     rng = np.random.default_rng([config.seed, 7])
     run = RunState()
+    demonstrator = (ClassicalSearchTrackPolicy.for_environment(config.sigma_n, env_config.physics)
+                    if config.demonstrator == "classical" else None)
 
     checkpoint_path = out / CHECKPOINT_NAME
     if resume and checkpoint_path.exists():
@@ -362,13 +430,10 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             episode = MetricsAccumulator()
             for _ in range(config.episode_length):
                 row = buffer.add_observation(observation)
-                if run.step < config.warmup_steps:
-                    actions = rng.uniform(-1.0, 1.0, (config.n_envs, n_agents, 2))
-                else:
-                    actions = ActorPolicy(learner.actor, device).act(observation)
-                    actions = np.clip(actions + rng.normal(0.0, noise_std(config, run.step), actions.shape), -1, 1)
+                demo = demonstrator.act(observation).astype(np.float32) if demonstrator else None
+                actions = behaviour_actions(config, run.step, observation, ActorPolicy(learner.actor, device), demo, rng)
                 result = env.step(actions)
-                buffer.add_action(row, actions, result.reward)
+                buffer.add_action(row, actions, result.reward, demo)
                 episode.add(result.outcome)
                 observation = result.observation
                 before, run.step = run.step, run.step + config.n_envs
@@ -377,20 +442,23 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                                                                - before // config.update_every)):
                         batch = {k: torch.as_tensor(v, device=device)
                                  for k, v in buffer.sample(config.batch_size, rng, spec).items()}
-                        losses = update(learner, batch, config)
+                        losses = update(learner, batch, config, demo_weight(config, run.step))
                         run.updates += 1
                 bar.advance(run.step)
             buffer.add_observation(observation)  # the final observation: a successor only
             run.episodes += config.n_envs
 
             record = {"step": run.step, "updates": run.updates, "episodes": run.episodes,
-                      "noise": noise_std(config, run.step),
+                      "noise": noise_std(config, run.step), "demo_weight": demo_weight(config, run.step),
                       "steps_per_s": (run.step - steps_at_start) / (time.perf_counter() - started),
                       **{f"train_{k}": v for k, v in summarise(episode.result(), config.episode_length).items()}, **losses}
             if run.step % config.eval_every < config.n_envs * config.episode_length or run.step >= config.total_steps:
                 evaluation = run_episodes(ActorPolicy(learner.actor, device), env_config, config.eval_episodes,
                                           seed=10_000 + config.seed)
                 record.update({f"eval_{k}": v for k, v in summarise(evaluation, config.episode_length).items()})
+                if record["eval_r_avg"] > run.best_eval_r_avg:
+                    run.best_eval_r_avg = record["eval_r_avg"]
+                    save_best_actor(out / BEST_NAME, config, learner.actor, run)
             run.history.append(record)
             logger.write(record)
             bar.describe(record)

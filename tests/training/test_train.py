@@ -7,14 +7,20 @@ import numpy as np
 import pytest
 import torch
 
-from cfswarm.policy.observation import Observation
+from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
+from cfswarm.policy.env import BatchedTargetSearchEnv
+from cfswarm.policy.observation import Observation, build_observation
 from cfswarm.policy.runtime import load_policy
-from cfswarm.policy.train import CHECKPOINT_NAME, ActorPolicy, ReplayBuffer, TrainConfig, export_checkpoint, load_checkpoint, train
+from cfswarm.policy.train import (
+    BEST_NAME, CHECKPOINT_NAME, ActorPolicy, Learner, ReplayBuffer, TrainConfig, export_checkpoint, load_checkpoint,
+    train, update,
+)
 
 TINY = TrainConfig(
     total_steps=3 * 4 * 10, n_envs=4, episode_length=10, image_size=16, buffer_size=400, batch_size=16,
     warmup_steps=40, update_every=8, eval_every=40, eval_episodes=4, checkpoint_every=40,
 )
+GUIDED = replace(TINY, demonstrator="classical", demo_weight_start=2.0, demo_weight_end=0.5, demo_envs=1)
 
 
 def test_smoke_run_updates_with_finite_losses(tmp_path):
@@ -106,3 +112,56 @@ def test_replay_buffer_never_samples_a_row_without_its_successor():
     assert np.allclose(after, now + 1, atol=0.01), "a sampled transition's next observation is not the following step"
     assert now.max() < 7.5 and now.min() > 2.5, "sampled a row that was overwritten or has no successor"
     assert np.allclose(batch["actions"][:, 0, 0] * 10, now, atol=0.01), "an action was paired with another step"
+
+
+def test_guided_run_stores_the_demonstrators_labels_and_exports_its_best_actor(tmp_path):
+    run = train(GUIDED, tmp_path, progress=False)
+    last = run.history[-1]
+    assert math.isfinite(last["imitation_loss"]) and last["imitation_loss"] > 0.0
+    assert last["demo_weight"] == pytest.approx(GUIDED.demo_weight_end)
+    buffer = load_checkpoint(tmp_path / CHECKPOINT_NAME, torch.device("cpu"))["buffer"]
+    # the label of a stored state is what the classical controller does there
+    env_config = GUIDED.env_config()
+    row = 3
+    stored = build_observation(
+        buffer["maps"][row, :, :, 0].astype(np.float32), buffer["maps"][row, :, :, 1].astype(np.float32),
+        buffer["positions"][row], buffer["velocities"][row], buffer["neighbours"][row], buffer["obstacles"][row],
+        env_config.observation_spec,
+    )
+    expert = ClassicalSearchTrackPolicy.for_environment(GUIDED.sigma_n, env_config.physics).act(stored)
+    assert np.abs(expert - buffer["demo_actions"][row]).max() < 0.05  # the maps went through float16
+    assert np.abs(buffer["demo_actions"][row]).max() > 0.1
+    best = load_checkpoint(tmp_path / BEST_NAME, torch.device("cpu"))
+    assert best["run"]["best_eval_r_avg"] == max(row["eval_r_avg"] for row in run.history if "eval_r_avg" in row)
+    files = export_checkpoint(tmp_path / BEST_NAME, tmp_path / "best_policy")
+    assert load_policy(files.metadata, expected=env_config.observation_spec).metadata["training"]["steps"] <= run.step
+
+
+def test_guided_actor_update_moves_the_actor_towards_the_demonstrator():
+    torch.manual_seed(0)
+    config = replace(GUIDED, image_size=16)
+    env_config = config.env_config()
+    env = BatchedTargetSearchEnv(env_config, batch_size=8, seed=0)
+    env.reset()
+    observation = env.step(np.zeros((8, 3, 2))).observation
+    expert = ClassicalSearchTrackPolicy.for_environment(config.sigma_n, env_config.physics).act(observation)
+    batch = {
+        "images": observation.images, "velocities": observation.velocities, "actions": expert,
+        "rewards": np.zeros(8), "demo_actions": expert,
+        "next_images": observation.images, "next_velocities": observation.velocities,
+    }
+    batch = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in batch.items()}
+    learner = Learner.create(config, 3, torch.device("cpu"))
+    losses = [update(learner, batch, config, demo_weight=5.0)["imitation_loss"] for _ in range(60)]
+    assert losses[-1] < 0.5 * losses[0], f"imitation loss {losses[0]:.3f} -> {losses[-1]:.3f}"
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"demonstrator": "oracle"}, "neither 'none' nor 'classical'"),
+    ({"demonstrator": "classical", "map_mode": "ground_truth"}, "plans on GP maps"),
+    ({"demo_envs": 2}, "need demonstrator = 'classical'"),
+    ({"demonstrator": "classical", "demo_envs": 5}, "must lie in"),
+])
+def test_guided_configuration_mistakes_are_refused(changes, message):
+    with pytest.raises(ValueError, match=message):
+        replace(TINY, **changes)
