@@ -1,6 +1,46 @@
-"""What fly, dry-run and check print at the end of a flight (shared by those commands)."""
+"""What fly, dry-run and check share: loading the configuration, opening the mocap and the links, and
+what they print at the end of a flight."""
 
 from __future__ import annotations
+
+import contextlib
+import dataclasses
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+from cfswarm.deploy.config import ConfigError, FlightConfig, load_config
+from cfswarm.deploy.radio.base import LinkError
+from cfswarm.deploy.radio.factory import VehicleSwarm
+from cfswarm.deploy.station.runner import FlightAborted, mocap_source
+from cfswarm.mocap.source import MocapError, MocapSource
+
+# What ends a flight (or a check) with a message instead of a traceback: exit status 1.
+FLIGHT_ERRORS = (FlightAborted, LinkError, MocapError)
+
+
+def load_flight_config(path: str | Path, duration_s: float | None = None) -> FlightConfig | None:
+    """The validated configuration (mission duration overridden when given), or None after printing
+    every problem found; the command then exits with status 2."""
+    try:
+        cfg = load_config(path)
+    except ConfigError as error:
+        print(error, file=sys.stderr)
+        return None
+    if duration_s is not None:
+        cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, duration_s=duration_s))
+    return cfg
+
+
+@contextlib.contextmanager
+def mocap_and_vehicles(cfg: FlightConfig) -> Iterator[tuple[MocapSource, VehicleSwarm]]:
+    """The mocap source and the connected vehicles of `cfg`, both closed on the way out."""
+    source = mocap_source(cfg)
+    try:
+        with VehicleSwarm(cfg.vehicles) as swarm:
+            yield source, swarm
+    finally:
+        source.close()
 
 
 def print_preflight(report) -> None:

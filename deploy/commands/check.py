@@ -19,29 +19,21 @@ def run(args: argparse.Namespace) -> int:
     import contextlib
     import sys
 
-    from cfswarm.deploy.commands._flight import print_preflight
-    from cfswarm.deploy.config import ConfigError, load_config
-    from cfswarm.deploy.radio.base import LinkError
-    from cfswarm.deploy.radio.factory import VehicleSwarm
-    from cfswarm.deploy.station.runner import FlightAborted, fly, mocap_source
+    from cfswarm.deploy.commands._flight import FLIGHT_ERRORS, load_flight_config, mocap_and_vehicles, print_preflight
+    from cfswarm.deploy.station.runner import fly
     from cfswarm.deploy.station.virtual_lab import VirtualLab
-    from cfswarm.mocap.source import MocapError
 
-    try:
-        cfg = load_config(args.config)
-    except ConfigError as error:
-        print(error, file=sys.stderr)
+    cfg = load_flight_config(args.config)
+    if cfg is None:
         return 2
     print(f"{args.config}: configuration valid ({len(cfg.vehicles)} vehicles, {cfg.mocap.type} at {cfg.mocap.host})")
     with contextlib.ExitStack() as stack:
         if args.dry_run:
             cfg = stack.enter_context(VirtualLab(cfg)).cfg
-        source = mocap_source(cfg)
-        stack.callback(source.close)
         try:
-            swarm = stack.enter_context(VehicleSwarm(cfg.vehicles))
+            source, swarm = stack.enter_context(mocap_and_vehicles(cfg))
             summary = fly(cfg, swarm, source, "check", check_only=True, show_view=False)
-        except (FlightAborted, LinkError, MocapError) as error:
+        except FLIGHT_ERRORS as error:
             print(f"check: {error}", file=sys.stderr)
             return 1
     print_preflight(summary.preflight)

@@ -17,26 +17,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
     import logging
     import sys
     from pathlib import Path
 
-    from cfswarm.deploy.commands._flight import print_summary
-    from cfswarm.deploy.config import ConfigError, default_dry_run_config_path, load_config
-    from cfswarm.deploy.radio.base import LinkError
-    from cfswarm.deploy.radio.factory import VehicleSwarm
-    from cfswarm.deploy.station.runner import FlightAborted, fly, mocap_source
+    from cfswarm.deploy.commands._flight import FLIGHT_ERRORS, load_flight_config, mocap_and_vehicles, print_summary
+    from cfswarm.deploy.config import default_dry_run_config_path
+    from cfswarm.deploy.station.runner import fly
     from cfswarm.deploy.station.virtual_lab import VirtualLab
-    from cfswarm.mocap.source import MocapError
 
     path = Path(args.config) if args.config else default_dry_run_config_path()
-    try:
-        cfg = load_config(path)
-        if args.duration is not None:
-            cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, duration_s=args.duration))
-    except ConfigError as error:
-        print(error, file=sys.stderr)
+    cfg = load_flight_config(path, args.duration)
+    if cfg is None:
         return 2
     kinds = {"crazyflie": "Crazyflie", "mavlink": "MAVLink vehicle"}
     counts = ", ".join(f"{sum(v.backend == b for v in cfg.vehicles)} virtual {kinds[b]}"
@@ -46,18 +38,13 @@ def run(args: argparse.Namespace) -> int:
           f"{len(cfg.mission.targets)} targets, {len(cfg.mission.obstacles)} obstacles, "
           f"{cfg.policy_steps} policy steps of {cfg.workspace.policy_step_s:g} s, policy {cfg.mission.policy}")
     try:
-        with VirtualLab(cfg) as lab:
-            source = mocap_source(lab.cfg)
-            try:
-                with VehicleSwarm(lab.cfg.vehicles) as swarm:
-                    summary = fly(lab.cfg, swarm, source, "dry-run", Path(args.log) if args.log else None,
-                                  config_text=path.read_text(), show_view=not args.no_view and sys.stdout.isatty())
-                    # Closing the links ends the keep-alives, so every landed virtual Crazyflie's e-stop
-                    # watchdog fires (the firmware has no way to disarm it): expected, not worth a warning.
-                    logging.getLogger("cfswarm.deploy.virtual").setLevel(logging.ERROR)
-            finally:
-                source.close()
-    except (FlightAborted, LinkError, MocapError, OSError, RuntimeError) as error:
+        with VirtualLab(cfg) as lab, mocap_and_vehicles(lab.cfg) as (source, swarm):
+            summary = fly(lab.cfg, swarm, source, "dry-run", Path(args.log) if args.log else None,
+                          config_text=path.read_text(), show_view=not args.no_view and sys.stdout.isatty())
+            # Closing the links ends the keep-alives, so every landed virtual Crazyflie's e-stop
+            # watchdog fires (the firmware has no way to disarm it): expected, not worth a warning.
+            logging.getLogger("cfswarm.deploy.virtual").setLevel(logging.ERROR)
+    except (*FLIGHT_ERRORS, OSError, RuntimeError) as error:
         print(f"dry-run failed: {error}", file=sys.stderr)
         return 1
     return print_summary(summary)

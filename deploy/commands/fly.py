@@ -18,33 +18,20 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from cfswarm.deploy.commands._flight import print_summary
-    from cfswarm.deploy.config import ConfigError, load_config
-    from cfswarm.deploy.radio.base import LinkError
-    from cfswarm.deploy.radio.factory import VehicleSwarm
-    from cfswarm.deploy.station.runner import FlightAborted, fly, mocap_source
-    from cfswarm.mocap.source import MocapError
+    from cfswarm.deploy.commands._flight import FLIGHT_ERRORS, load_flight_config, mocap_and_vehicles, print_summary
+    from cfswarm.deploy.station.runner import fly
 
-    try:
-        cfg = load_config(args.config)
-    except ConfigError as error:
-        print(error, file=sys.stderr)
+    cfg = load_flight_config(args.config)
+    if cfg is None:
         return 2
     try:
-        source = mocap_source(cfg)
-    except MocapError as error:
-        print(f"fly: {error}", file=sys.stderr)
-        return 2
-    try:
-        with VehicleSwarm(cfg.vehicles) as swarm:
+        with mocap_and_vehicles(cfg) as (source, swarm):
             summary = fly(cfg, swarm, source, "fly", Path(args.log) if args.log else None,
                           config_text=Path(args.config).read_text(),
                           show_view=not args.no_view and sys.stdout.isatty())
-    except (FlightAborted, LinkError, MocapError) as error:
+    except FLIGHT_ERRORS as error:
         print(f"fly: {error}", file=sys.stderr)
         return 1
-    finally:
-        source.close()
     if summary.preflight.passed:
         print("note: the e-stop watchdog stays armed after landing (the firmware cannot disarm it), so every "
               "Crazyflie locks about a second after the links close: power-cycle them before the next flight")
