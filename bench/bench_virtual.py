@@ -25,6 +25,7 @@ import tempfile
 import threading
 import time
 
+from cfswarm.deploy.virtual.cflib_load import CflibLoad
 from cfswarm.mocap.emulator import free_udp_port_range
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -159,57 +160,12 @@ def scale_load(swarm: SwarmProcess, seconds: float) -> dict:
 
 def cflib_scale(swarm: SwarmProcess, seconds: float) -> dict:
     """The issue's acceptance load through unmodified cflib, all links from this one client process."""
-    import cflib.crtp
-    from cflib.crazyflie import Crazyflie
-    from cflib.crazyflie.log import LogConfig
-    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
-
-    cflib.crtp.init_drivers()
-    links = [SyncCrazyflie(f"udp://{h}:{p}", cf=Crazyflie(rw_cache=tempfile.mkdtemp())) for h, p in swarm.addresses]
-    openers = [threading.Thread(target=lambda s=s: (s.open_link(), s.wait_for_params())) for s in links]
-    for t in openers:
-        t.start()
-    for t in openers:
-        t.join(60)
-    counts = [0] * len(links)
-    for i, scf in enumerate(links):
-        config = LogConfig(f"pose{i}", 10)
-        for name in ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "pm.vbat", "supervisor.info"):
-            config.add_variable(name)
-        config.data_received_cb.add_callback(lambda ts, data, conf, i=i: counts.__setitem__(i, counts[i] + 1))
-        scf.cf.log.add_config(config)
-        config.start()
-    stop = threading.Event()
-
-    def stream():
-        tick, next_t = 0, time.perf_counter()
-        while not stop.is_set():
-            for scf in links:
-                scf.cf.extpos.send_extpose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
-                if tick % 2 == 0:
-                    scf.cf.commander.send_velocity_world_setpoint(0.0, 0.0, 0.0, 0.0)
-            tick += 1
-            next_t += 0.01
-            time.sleep(max(0.0, next_t - time.perf_counter()))
-
-    streamer = threading.Thread(target=stream, daemon=True)
-    streamer.start()
-    time.sleep(1.0)
-    cpu0, wall0, counts0 = swarm.cpu_seconds(), time.perf_counter(), list(counts)
-    time.sleep(seconds)
-    cpu1, wall1, counts1 = swarm.cpu_seconds(), time.perf_counter(), list(counts)
-    # Every link still answers a request after the load: a param write, whose echo updates cflib's cache.
-    for i, scf in enumerate(links):
-        scf.cf.param.set_value("led.bitmask", i % 256)
-    deadline = time.monotonic() + 5.0
-    while not (ok := all(scf.cf.param.get_value("led.bitmask") == str(i % 256) for i, scf in enumerate(links))):
-        if time.monotonic() > deadline:
-            break
-        time.sleep(0.05)
-    stop.set()
-    streamer.join(2)
-    for scf in links:
-        scf.close_link()
+    with CflibLoad([f"udp://{h}:{p}" for h, p in swarm.addresses], tempfile.mkdtemp()) as load:
+        time.sleep(1.0)
+        cpu0, wall0, counts0 = swarm.cpu_seconds(), time.perf_counter(), load.log_counts()
+        time.sleep(seconds)
+        cpu1, wall1, counts1 = swarm.cpu_seconds(), time.perf_counter(), load.log_counts()
+        ok = load.requests_answered(timeout_s=5.0)
     wall = wall1 - wall0
     rates = [(b - a) / wall for a, b in zip(counts0, counts1)]
     return {"cpu_fraction": (cpu1 - cpu0) / wall, "min_log_hz": min(rates), "max_log_hz": max(rates),
