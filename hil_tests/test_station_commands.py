@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -24,6 +25,20 @@ def test_dry_run_flies_lands_and_writes_a_log_that_replays_bit_identically(tmp_p
     assert "3 virtual Crazyflies, 3 targets, 2 obstacles" in flown.stdout
     assert "flight finished" in flown.stdout and flown.stdout.count(": landed") == 3
     assert log.is_file()
+    replayed = cfswarm("replay", log, "--verify")
+    assert replayed.returncode == 0, replayed.stdout + replayed.stderr
+    assert "bit-identical: 10 /gp/state, 10 /action" in replayed.stdout
+
+
+def test_the_shipped_learned_policy_flies_the_dry_run_and_replays_bit_identically(tmp_path):
+    shipped = Path(__file__).resolve().parents[1] / "policy/models/maddpg_a3t3o2.json"
+    config = tmp_path / "learned.toml"
+    config.write_text(default_dry_run_config_path().read_text().replace(
+        'policy = "classical"', f'policy = "{shipped}"'))
+    log = tmp_path / "learned.mcap"
+    flown = cfswarm("dry-run", config, "--duration", "2", "--no-view", "--log", log)
+    assert flown.returncode == 0, flown.stdout + flown.stderr
+    assert f"policy {shipped}" in flown.stdout and flown.stdout.count(": landed") == 3
     replayed = cfswarm("replay", log, "--verify")
     assert replayed.returncode == 0, replayed.stdout + replayed.stderr
     assert "bit-identical: 10 /gp/state, 10 /action" in replayed.stdout
