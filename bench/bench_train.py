@@ -1,13 +1,17 @@
-"""Training throughput at the shipped configuration (policy/configs/train_a3t3o2.toml).
+"""Training throughput at the shipped configuration (policy/configs/train_a3t3o2_guided.toml; pass
+another training TOML to measure it instead, e.g. the unguided policy/configs/train_a3t3o2.toml).
 
 Prints updates per second (one critic + actor step on a sampled batch, including the buffer's
 sampling and channel-2 re-rendering) and environment transitions per second (16 batched A3T3O2
-environments with GP maps at 32x32, the actor choosing actions), each for 1 and 2 torch threads.
+environments with GP maps at 32x32, collected as after the warm-up: the actor's noisy actions, and in
+guided mode the demonstrator flying its environments and labelling every state), for 1 and 2 torch
+threads.
 The machine is shared and noisy: compare the figures of one run with each other.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -16,17 +20,22 @@ import numpy as np
 import torch
 
 from cfswarm.policy.env import BatchedTargetSearchEnv
-from cfswarm.policy.train import ActorPolicy, Learner, ReplayBuffer, TrainConfig, update
+from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
+from cfswarm.policy.train import ActorPolicy, Learner, ReplayBuffer, TrainConfig, behaviour_actions, demo_weight, update
 
-CONFIG = Path(__file__).resolve().parents[1] / "policy/configs/train_a3t3o2.toml"
+CONFIG = Path(__file__).resolve().parents[1] / "policy/configs/train_a3t3o2_guided.toml"
 
 
 def main() -> None:
-    config = TrainConfig.from_dict(tomllib.loads(CONFIG.read_text()))
+    path = Path(sys.argv[1]) if len(sys.argv) > 1 else CONFIG
+    config = TrainConfig.from_dict(tomllib.loads(path.read_text()))
     env_config = config.env_config()
     env = BatchedTargetSearchEnv(env_config, batch_size=config.n_envs, seed=0)
     buffer = ReplayBuffer(4_000, config.n_envs, env.n_agents, env_config.scenario.n_obstacles, config.image_size)
     rng = np.random.default_rng(0)
+    demonstrator = (ClassicalSearchTrackPolicy.for_environment(config.sigma_n, env_config.physics)
+                    if config.demonstrator == "classical" else None)
+    step = config.warmup_steps  # collect as right after the warm-up
     for threads in (1, 2):
         torch.set_num_threads(threads)
         learner = Learner.create(config, env.n_agents, torch.device("cpu"))
@@ -34,15 +43,16 @@ def main() -> None:
         observation, steps, start = env.reset(), 0, time.perf_counter()
         for _ in range(config.episode_length):
             row = buffer.add_observation(observation)
-            actions = policy.act(observation)
+            demo = demonstrator.act(observation).astype(np.float32) if demonstrator else None
+            actions = behaviour_actions(config, step, observation, policy, demo, rng)
             result = env.step(actions)
-            buffer.add_action(row, actions, result.reward)
+            buffer.add_action(row, actions, result.reward, demo)
             observation, steps = result.observation, steps + config.n_envs
         env_rate = steps / (time.perf_counter() - start)
         buffer.add_observation(observation)
         def sampled_update() -> None:
             batch = buffer.sample(config.batch_size, rng, env_config.observation_spec)
-            update(learner, {k: torch.as_tensor(v) for k, v in batch.items()}, config)
+            update(learner, {k: torch.as_tensor(v) for k, v in batch.items()}, config, demo_weight(config, step))
 
         sampled_update()  # warm-up
         start, count = time.perf_counter(), 0
@@ -53,7 +63,7 @@ def main() -> None:
         minutes = (config.total_steps / env_rate + config.total_steps / config.update_every / update_rate) / 60
         print(f"threads {threads}: {update_rate:.2f} updates/s (batch {config.batch_size}, {config.image_size}px), "
               f"{env_rate:.0f} env transitions/s ({config.n_envs} envs, GP maps); "
-              f"the shipped run ({config.total_steps} steps, an update per {config.update_every}) needs {minutes:.0f} min")
+              f"{path.name} ({config.total_steps} steps, an update per {config.update_every}) needs {minutes:.0f} min")
 
 
 if __name__ == "__main__":
