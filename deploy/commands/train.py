@@ -18,7 +18,7 @@ def run(args) -> int:
     import tomllib
     from pathlib import Path
 
-    from cfswarm.policy.train import TrainConfig, train
+    from cfswarm.policy.train import BEST_NAME, TrainConfig, train
 
     path = Path(args.config) if args.config else Path(__file__).resolve().parents[2] / "policy/configs/train_a3t3o2.toml"
     try:
@@ -30,4 +30,7 @@ def run(args) -> int:
     last = run_state.history[-1] if run_state.history else {}
     print(f"trained {run_state.step} steps, {run_state.updates} updates; last round: "
           + ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k.startswith("eval_")))
+    if run_state.best_eval_r_avg > float("-inf"):
+        print(f"best evaluation r_avg {run_state.best_eval_r_avg:.3f}: export it with "
+              f"cfswarm export {Path(args.out) / BEST_NAME} --out STEM")
     return 0

@@ -165,3 +165,29 @@ def test_guided_actor_update_moves_the_actor_towards_the_demonstrator():
 def test_guided_configuration_mistakes_are_refused(changes, message):
     with pytest.raises(ValueError, match=message):
         replace(TINY, **changes)
+
+
+def test_train_and_export_commands_run_a_guided_configuration_end_to_end(tmp_path):
+    import subprocess
+    import sys
+
+    config = tmp_path / "tiny.toml"
+    config.write_text("\n".join(f"{key} = {value!r}" for key, value in {
+        "total_steps": 80, "n_envs": 4, "episode_length": 10, "image_size": 16, "buffer_size": 400, "batch_size": 16,
+        "warmup_steps": 40, "update_every": 8, "eval_every": 40, "eval_episodes": 2, "checkpoint_every": 40,
+        "demonstrator": "classical", "demo_weight_start": 1.0, "demo_weight_end": 0.5, "demo_envs": 1,
+    }.items()).replace("'", '"') + "\n")
+
+    def cfswarm(*args):
+        return subprocess.run([sys.executable, "-m", "cfswarm", *map(str, args)], capture_output=True, text=True,
+                              timeout=300)
+
+    trained = cfswarm("train", config, "--out", tmp_path / "run", "--no-progress")
+    assert trained.returncode == 0, trained.stdout + trained.stderr
+    assert "trained 80 steps" in trained.stdout and f"cfswarm export {tmp_path / 'run' / BEST_NAME}" in trained.stdout
+    exported = cfswarm("export", tmp_path / "run" / BEST_NAME, "--out", tmp_path / "policy")
+    assert exported.returncode == 0, exported.stdout + exported.stderr
+    assert (tmp_path / "policy.onnx").stat().st_size > 0
+    config.write_text(config.read_text().replace('demonstrator = "classical"', 'demonstrator = "expert"'))
+    refused = cfswarm("train", config, "--out", tmp_path / "bad")
+    assert refused.returncode == 2 and "neither 'none' nor 'classical'" in refused.stdout
