@@ -14,6 +14,7 @@ from __future__ import annotations
 import sys
 import time
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,9 @@ import torch
 
 from cfswarm.policy.env import BatchedTargetSearchEnv
 from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
-from cfswarm.policy.train import ActorPolicy, Learner, ReplayBuffer, TrainConfig, behaviour_actions, demo_weight, update
+from cfswarm.policy.train import (
+    ActorPolicy, Learner, ReplayBuffer, TrainConfig, behaviour_actions, configure_torch, demo_weight, update,
+)
 
 CONFIG = Path(__file__).resolve().parents[1] / "policy/configs/train_a3t3o2_guided.toml"
 
@@ -37,7 +40,7 @@ def main() -> None:
                     if config.demonstrator == "classical" else None)
     step = config.warmup_steps  # collect as right after the warm-up
     for threads in (1, 2):
-        torch.set_num_threads(threads)
+        configure_torch(replace(config, torch_threads=threads))
         learner = Learner.create(config, env.n_agents, torch.device("cpu"))
         policy = ActorPolicy(learner.actor, torch.device("cpu"))
         observation, steps, start = env.reset(), 0, time.perf_counter()

@@ -134,6 +134,14 @@ def demo_weight(config: TrainConfig, step: int) -> float:
     return decayed(config, step, config.demo_weight_start, config.demo_weight_end)
 
 
+def configure_torch(config: TrainConfig) -> None:
+    torch.set_num_threads(config.torch_threads)
+    # The soft-argmax's softmax underflows as training sharpens it, and the actor's backward pass
+    # through denormal numbers ran 2.9x slower on this x86 CPU (0.86 s against 0.30 s per update,
+    # measured on a 16k-step ablation checkpoint); flushing them to zero only drops values below ~1e-38.
+    torch.set_flush_denormal(True)
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -389,7 +397,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     """Train (or resume from out/checkpoint.pt) until config.total_steps, or until `stop_at` steps
     (the end of the round that reaches it) to split a long run over several sessions."""
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(config.torch_threads)
+    configure_torch(config)
     device = resolve_device(config.device)
     env_config = config.env_config()
     spec = env_config.observation_spec
