@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 NAME = "train"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "policy/configs/train_a3t3o2_guided.toml"
 HELP = "train the shared MADDPG actor and critic on the paper's environment (CPU by default, a GPU when present)"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("config", nargs="?", help="training TOML (default: policy/configs/train_a3t3o2.toml)")
+    parser.add_argument("config", nargs="?", help="training TOML (default: policy/configs/train_a3t3o2_guided.toml, "
+                                                  "the shipped run; train_a3t3o2.toml is the unguided MADDPG)")
     parser.add_argument("--out", required=True, help="run folder: checkpoint, metrics.csv, tensorboard/, learning_curve.png")
     parser.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
     parser.add_argument("--stop-at", type=int, help="stop after this many environment steps (resume later)")
@@ -16,11 +20,10 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     import tomllib
-    from pathlib import Path
 
     from cfswarm.policy.train import BEST_NAME, TrainConfig, train
 
-    path = Path(args.config) if args.config else Path(__file__).resolve().parents[2] / "policy/configs/train_a3t3o2.toml"
+    path = Path(args.config) if args.config else DEFAULT_CONFIG
     try:
         config = TrainConfig.from_dict(tomllib.loads(path.read_text()))
     except (OSError, tomllib.TOMLDecodeError, ValueError, TypeError) as error:

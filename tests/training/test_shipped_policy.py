@@ -13,7 +13,8 @@ SHIPPED = Path(__file__).resolve().parents[2] / "policy/models/maddpg_a3t3o2.jso
 def test_shipped_policy_fits_the_training_environment_and_acts_in_range():
     config = EnvConfig()
     policy = load_policy(SHIPPED, expected=config.observation_spec, action_scale=config.physics.accel)
-    assert policy.metadata["training"]["steps"] == 320_000
+    training = policy.metadata["training"]
+    assert training["steps"] == 144_000 and training["trainer"]["demonstrator"] == "classical"
     env = BatchedTargetSearchEnv(config, batch_size=2, seed=3)
     observation = env.reset()
     torchscript = policy.act(observation)
