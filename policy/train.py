@@ -514,7 +514,10 @@ class MetricsLogger:
 
     def __init__(self, out: Path, resume: bool):
         self.path = out / METRICS_NAME
-        self.rows = list(csv.DictReader(self.path.open())) if resume and self.path.exists() else []
+        self.rows = []
+        if resume and self.path.exists():
+            with self.path.open() as handle:
+                self.rows = list(csv.DictReader(handle))
         try:
             from torch.utils.tensorboard import SummaryWriter
             self.tensorboard = SummaryWriter(str(out / "tensorboard"))

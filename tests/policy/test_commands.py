@@ -6,7 +6,8 @@ from cfswarm.deploy.cli import main
 
 def test_evaluate_writes_the_table_csv_and_plot(tmp_path, capsys):
     assert main(["evaluate", "--policy", "hover", "--configs", "A1T1O2,A2T1O0", "--episodes", "3", "--out", str(tmp_path)]) == 0
-    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    with (tmp_path / "results.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
     assert [r["config"] for r in rows] == ["A1T1O2", "A2T1O0"]
     assert rows[0]["r_avg_paper"] == "0.3781" and rows[1]["r_avg_paper"] == ""
     assert 0.0 < float(rows[0]["r_avg"]) < 1.0 and rows[0]["episodes"] == "3"
