@@ -21,9 +21,8 @@ import numpy as np
 import torch
 
 from cfswarm.policy.env import BatchedTargetSearchEnv
-from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
 from cfswarm.policy.train import (
-    ActorPolicy, Learner, ReplayBuffer, TrainConfig, behaviour_actions, configure_torch, demo_weight, update,
+    ActorPolicy, Learner, ReplayBuffer, TrainConfig, collect_step, configure_torch, demo_weight, make_demonstrator, update,
 )
 
 CONFIG = Path(__file__).resolve().parents[1] / "policy/configs/train_a3t3o2_guided.toml"
@@ -36,8 +35,7 @@ def main() -> None:
     env = BatchedTargetSearchEnv(env_config, batch_size=config.n_envs, seed=0)
     buffer = ReplayBuffer(4_000, config.n_envs, env.n_agents, env_config.scenario.n_obstacles, config.image_size)
     rng = np.random.default_rng(0)
-    demonstrator = (ClassicalSearchTrackPolicy.for_environment(config.sigma_n, env_config.physics)
-                    if config.demonstrator == "classical" else None)
+    demonstrator = make_demonstrator(config)
     step = config.warmup_steps  # collect as right after the warm-up
     for threads in (1, 2):
         configure_torch(replace(config, torch_threads=threads))
@@ -45,11 +43,7 @@ def main() -> None:
         policy = ActorPolicy(learner.actor, torch.device("cpu"))
         observation, steps, start = env.reset(), 0, time.perf_counter()
         for _ in range(config.episode_length):
-            row = buffer.add_observation(observation)
-            demo = demonstrator.act(observation).astype(np.float32) if demonstrator else None
-            actions = behaviour_actions(config, step, observation, policy, demo, rng)
-            result = env.step(actions)
-            buffer.add_action(row, actions, result.reward, demo)
+            result = collect_step(config, step, env, buffer, observation, policy, demonstrator, rng)
             observation, steps = result.observation, steps + config.n_envs
         env_rate = steps / (time.perf_counter() - start)
         buffer.add_observation(observation)

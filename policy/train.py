@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 
 from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
-from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig, GPParams
+from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig, GPParams, StepResult
 from cfswarm.policy.evaluate import run_episodes
 from cfswarm.policy.export import ExportedFiles, PolicyMetadata, export_actor
 from cfswarm.policy.metrics import EpisodeMetrics, MetricsAccumulator
@@ -155,8 +155,9 @@ class ReplayBuffer:
     """Per-step rows in B parallel streams; row t+1 of a stream is the next observation of row t.
 
     A row stores the GP mean/std maps (float16), positions, velocities, the neighbour mask, the
-    action taken, the demonstrator's action for that state (guided mode) and the reward that followed. Channel 2 of the image is re-rendered from positions
-    at sample time (algorithm.md §7), so a 32x32 step of 3 agents costs about 12 KB. The last row of
+    action taken, the demonstrator's action for that state (guided mode) and the reward that followed.
+    Channel 2 of the image is re-rendered from positions at sample time (algorithm.md §7), so a 32x32
+    step of 3 agents costs about 12 KB. The last row of
     an episode holds the final observation and no action: it is a successor, never a start.
     """
 
@@ -263,7 +264,8 @@ def stack_agents(images: torch.Tensor) -> torch.Tensor:
     return images.flatten(1, 2)
 
 
-def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig, demo_weight: float = 0.0) -> dict[str, float]:
+def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig,
+           imitation_weight: float = 0.0) -> dict[str, float]:
     images, velocities, actions = batch["images"], batch["velocities"], batch["actions"]
     next_images, next_velocities = batch["next_images"], batch["next_velocities"]
     b, n = actions.shape[:2]
@@ -294,9 +296,10 @@ def update(learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig
         q_values.append(learner.critic.head(critic_features, velocities.flatten(1), joint.flatten(1)))
     q_own = torch.stack(q_values)
     regulariser = config.actor_regulariser * (pre**2).mean()
-    if demo_weight > 0.0:
+    if imitation_weight > 0.0:
         imitation = ((own - batch["demo_actions"]) ** 2).sum(-1).mean()
-        actor_loss = -q_own.mean() / q_own.abs().mean().detach().clamp_min(1e-6) + demo_weight * imitation + regulariser
+        q_term = q_own.mean() / q_own.abs().mean().detach().clamp_min(1e-6)
+        actor_loss = -q_term + imitation_weight * imitation + regulariser
     else:
         imitation = torch.zeros(())
         actor_loss = -q_own.mean() + regulariser
@@ -346,10 +349,15 @@ class RunState:
     history: list[dict] = field(default_factory=list)
 
 
+def save_atomically(payload: dict, path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)  # an interrupted save never leaves a half-written file behind
+
+
 def save_checkpoint(path: Path, config: TrainConfig, learner: Learner, buffer: ReplayBuffer, run: RunState,
                     rng: np.random.Generator, env: BatchedTargetSearchEnv) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save({
+    save_atomically({
         "config": asdict(config),
         "networks": {name: module.state_dict() for name, module in learner.modules().items()},
         "buffer": buffer.state_dict(),
@@ -357,15 +365,32 @@ def save_checkpoint(path: Path, config: TrainConfig, learner: Learner, buffer: R
         "rng": rng.bit_generator.state,
         "env_rngs": env.rng_states(),
         "torch_rng": torch.get_rng_state(),
-    }, tmp)
-    tmp.replace(path)  # an interrupted save never leaves a half-written checkpoint behind
+    }, path)
 
 
 def save_best_actor(path: Path, config: TrainConfig, actor: Actor, run: RunState) -> None:
     """The actor alone, in the checkpoint's layout so that `export_checkpoint` reads it too."""
-    tmp = path.with_suffix(".tmp")
-    torch.save({"config": asdict(config), "networks": {"actor": actor.state_dict()}, "run": asdict(run)}, tmp)
-    tmp.replace(path)
+    save_atomically({"config": asdict(config), "networks": {"actor": actor.state_dict()}, "run": asdict(run)}, path)
+
+
+def make_demonstrator(config: TrainConfig) -> ClassicalSearchTrackPolicy | None:
+    """Guided mode's demonstrator, tuned to the run's sensor noise; None for the paper's MADDPG."""
+    if config.demonstrator != "classical":
+        return None
+    return ClassicalSearchTrackPolicy.for_environment(config.sigma_n, config.env_config().physics)
+
+
+def collect_step(config: TrainConfig, step: int, env: BatchedTargetSearchEnv, buffer: ReplayBuffer,
+                 observation: Observation, actor: ActorPolicy, demonstrator: ClassicalSearchTrackPolicy | None,
+                 rng: np.random.Generator) -> StepResult:
+    """One batched step of experience: store the observation, label it (guided mode), act, store the
+    actions and the reward that followed."""
+    row = buffer.add_observation(observation)
+    demo = demonstrator.act(observation).astype(np.float32) if demonstrator else None
+    actions = behaviour_actions(config, step, observation, actor, demo, rng)
+    result = env.step(actions)
+    buffer.add_action(row, actions, result.reward, demo)
+    return result
 
 
 def behaviour_actions(config: TrainConfig, step: int, observation: Observation, actor: ActorPolicy,
@@ -409,8 +434,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                           config.image_size)
     rng = np.random.default_rng([config.seed, 7])
     run = RunState()
-    demonstrator = (ClassicalSearchTrackPolicy.for_environment(config.sigma_n, env_config.physics)
-                    if config.demonstrator == "classical" else None)
+    demonstrator = make_demonstrator(config)
 
     checkpoint_path = out / CHECKPOINT_NAME
     if resume and checkpoint_path.exists():
@@ -437,11 +461,8 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             observation = env.reset()
             episode = MetricsAccumulator()
             for _ in range(config.episode_length):
-                row = buffer.add_observation(observation)
-                demo = demonstrator.act(observation).astype(np.float32) if demonstrator else None
-                actions = behaviour_actions(config, run.step, observation, ActorPolicy(learner.actor, device), demo, rng)
-                result = env.step(actions)
-                buffer.add_action(row, actions, result.reward, demo)
+                result = collect_step(config, run.step, env, buffer, observation, ActorPolicy(learner.actor, device),
+                                      demonstrator, rng)
                 episode.add(result.outcome)
                 observation = result.observation
                 before, run.step = run.step, run.step + config.n_envs

@@ -152,7 +152,7 @@ def test_guided_actor_update_moves_the_actor_towards_the_demonstrator():
     }
     batch = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in batch.items()}
     learner = Learner.create(config, 3, torch.device("cpu"))
-    losses = [update(learner, batch, config, demo_weight=5.0)["imitation_loss"] for _ in range(60)]
+    losses = [update(learner, batch, config, imitation_weight=5.0)["imitation_loss"] for _ in range(60)]
     assert losses[-1] < 0.5 * losses[0], f"imitation loss {losses[0]:.3f} -> {losses[-1]:.3f}"
 
 
