@@ -4,8 +4,9 @@ leaving for every Crazyflie, and its CPU cost per body, for 3, 10 and 30 bodies 
 The chain is the dry-run's, real parts only: the NatNet emulator (a process) streams the bodies of
 a virtual swarm (another process, so that its physics does not compete with the ground station for
 the GIL, as in a lab), the real libmotioncapture client reads them in cfswarm's worker process,
-and a thread runs the tick's own mocap stages on every frame (`Station.track`, then `Station.forward_poses`:
-the tracker, then extpose through real cflib over udp://); the rest of the tick is left out.
+and the flight's pose forwarding runs on every frame as it arrives (`runner.forward_poses`: on the mocap
+source's pipe reader, a tracker with the station's rule, then extpose through real cflib over udp://); the
+tick's tracker runs beside it on a thread, the rest of the tick is left out.
 
 How the two instants are taken:
 - receipt: `MocapFrame.t_ns`, time.monotonic_ns() in the worker process the moment libmotioncapture's
@@ -17,7 +18,7 @@ Stages: "hand-off" is receipt -> the frame reaching the tracker in this process 
 "send" is tracker entry -> last extpose sent (tracker + forwarding + cflib + send).
 Baseline in the same run: a bare loop of N `socket.send` of the same 24-byte datagram (the floor of
 sending N datagrams from Python); the ratio says how far above that floor the "send" stage is.
-CPU: that thread's CPU clock and the worker process's (from /proc), per frame per body.
+CPU: the pipe reader thread's CPU clock and the worker process's (from /proc), per frame per body.
 Timings on a shared 2-core machine are noisy: rerun for absolute figures, compare ratios.
 
 Usage: python bench/bench_mocap.py [--bodies 3 10 30] [--seconds 5]
@@ -144,8 +145,7 @@ def measure(count: int, seconds: float, toc_cache: Path, telemetry_period_ms: in
             driver.socket = StampingSocket(driver.socket, stamps)
         entries: list[int] = []
         station = mocap_station(names, uris, links)
-        tracker, forwarder = station.tracker, station.pose_forwarder
-        station.tracker = TimedTracker(tracker, entries)
+        tracker = station.tracker
         rows = []
         recording = threading.Event()
 
@@ -155,13 +155,15 @@ def measure(count: int, seconds: float, toc_cache: Path, telemetry_period_ms: in
             stamps.clear()
 
         thread = TickMocap(station, source, on_frame).start()
+        forwarder = thread.forwarder
+        forwarder.tracker = TimedTracker(forwarder.tracker, entries)
         deadline = time.monotonic() + 30
         while not all(t.tracked for t in tracker.tracks(time.monotonic_ns()).values()):
             if time.monotonic() > deadline:
                 raise RuntimeError(f"mocap never tracked all {count} bodies: {thread.events}")
             time.sleep(0.05)
         time.sleep(0.5)
-        clock = time.pthread_getcpuclockid(thread._thread.ident)  # noqa: SLF001
+        clock = time.pthread_getcpuclockid(source._reader.thread.ident)  # noqa: SLF001
         cpu_thread0, cpu_worker0 = time.clock_gettime(clock), _process_cpu_s(source._process.pid)  # noqa: SLF001
         frames0 = forwarder.stats.frames
         recording.set()

@@ -10,7 +10,11 @@ With `[radio] positions = "broadcast"` the Crazyflies get them instead as the fi
 several per packet, one burst per radio and frame (`BroadcastPoseForwarder`, docs/radio-model.md §5);
 vehicles of other backends keep their own unicast poses. `make_pose_forwarder` picks from the config.
 
-The station forwards inside its tick (`Station.forward_poses`, right after the tracker), once per mocap frame.
+Forwarding runs off the tick, as each frame arrives (docs/radio-model.md §10): the flight hands the forwarder to
+the mocap source (`LibMotionCaptureSource.listen`), whose pipe reader calls `forward_frame` with every frame the
+mocap delivers. The forwarder's own tracker applies the station tracker's rule to each one (the same `Tracker`
+class, agents and limits: `Tracker.twin`), so a late tick neither delays nor skips a frame's poses, and a pose
+the rule rejects is never sent. The links in radio workers get a frame's poses as one message per worker.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from cfswarm.deploy.config import FlightConfig
 from cfswarm.deploy.radio.base import LinkError, VehicleLink
 from cfswarm.deploy.radio.broadcast import Broadcaster, can_carry, encode_poses, encode_positions, open_broadcasters
 from cfswarm.deploy.radio.crazyradio import address_byte, broadcast_problems, radio_groups
+from cfswarm.deploy.radio.radio_worker import held_casts
+from cfswarm.mocap.frame import MocapFrame
 from cfswarm.mocap.tracker import Tracker
 
 logger = logging.getLogger(__name__)
@@ -47,6 +53,18 @@ class ForwardingStats:
     link_errors: dict[str, int] = field(default_factory=dict)
     packets: int = 0  # broadcast packets sent (BroadcastPoseForwarder)
 
+    def per_vehicle(self) -> list[str]:
+        """'NAME SENT', with '(withheld W, failed F)' where either is not 0."""
+        lines = []
+        for name, sent in self.sent.items():
+            notes = [
+                f"{what} {count}"
+                for what, count in (("withheld", self.withheld[name]), ("failed", self.link_errors[name]))
+                if count
+            ]
+            lines.append(f"{name} {sent}" + (f" ({', '.join(notes)})" if notes else ""))
+        return lines
+
 
 class PoseForwarder:
     """Sends each frame's valid poses to the agents' links; `links` maps agent name -> link."""
@@ -62,10 +80,20 @@ class PoseForwarder:
             sent=dict.fromkeys(links, 0), withheld=dict.fromkeys(links, 0), link_errors=dict.fromkeys(links, 0)
         )
 
+    def forward_frame(self, frame: MocapFrame) -> None:
+        """One frame, as the mocap delivered it: through this forwarder's tracker, then to the links."""
+        self.forward(self.tracker.update(frame))
+
     def forward(self, updated_agents: Iterable[str]) -> None:
         """`updated_agents`: what `Tracker.update` returned for this frame."""
         self.stats.frames += 1
         fresh = set(updated_agents)
+        with held_casts(self.links.values()) as unsent:
+            self._send(fresh)
+        if unsent:
+            logger.warning("pose forwarding: %s", "; ".join(unsent))
+
+    def _send(self, fresh: set[str]) -> None:
         for agent, link in self.links.items():
             if agent not in fresh or not self.config.enabled:
                 self.stats.withheld[agent] += 1
@@ -81,6 +109,10 @@ class PoseForwarder:
                     logger.warning("pose forwarding to %s failed: %s", agent, error)
                 continue
             self.stats.sent[agent] += 1
+
+    def describe(self) -> str:
+        """What was forwarded, for the log: the frames seen, and per vehicle the poses sent, withheld, failed."""
+        return f"poses forwarded from {self.stats.frames} frames: {', '.join(self.stats.per_vehicle())}"
 
     def close(self) -> None:
         """Nothing of its own to release: the poses went through the links."""
@@ -108,6 +140,10 @@ class BroadcastPoseForwarder:
             sent=dict.fromkeys(agents, 0), withheld=dict.fromkeys(agents, 0), link_errors=dict.fromkeys(agents, 0)
         )
         self._warned: set[str] = set()  # radios whose failure was logged (once each)
+
+    def forward_frame(self, frame: MocapFrame) -> None:
+        """One frame, as the mocap delivered it: through this forwarder's tracker, then to the radios."""
+        self.forward(self.tracker.update(frame))
 
     def forward(self, updated_agents: Iterable[str]) -> None:
         fresh = set(updated_agents)
@@ -145,6 +181,14 @@ class BroadcastPoseForwarder:
                 stats.sent[agent] += 1
         if self.unicast is not None:
             self.unicast.forward(fresh)
+
+    def describe(self) -> str:
+        """What was forwarded, for the log: the frames seen, the packets, per vehicle the poses sent, withheld,
+        failed (the unicast vehicles' with them)."""
+        vehicles = self.stats.per_vehicle() + (self.unicast.stats.per_vehicle() if self.unicast is not None else [])
+        return f"poses forwarded from {self.stats.frames} frames, {self.stats.packets} broadcast packets: " + ", ".join(
+            vehicles
+        )
 
     def close(self) -> None:
         for broadcaster in self.broadcasters.values():

@@ -1,11 +1,13 @@
 """The tick's mocap stages driven on their own, for the mocap-chain hil tests and bench/bench_mocap.py.
 
 Both fly without the rest of the tick (modes, policy, setpoints): a thread feeds every frame of a real mocap
-source through the station's own tracker and pose-forwarding stages (Station.track, Station.forward_poses).
+source through the station's own tracker stage (Station.track), and the poses go out as a flight forwards them,
+off the tick from the source's reader (runner.forward_poses, docs/radio-model.md §10).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import threading
 from collections.abc import Callable, Sequence
@@ -13,15 +15,20 @@ from collections.abc import Callable, Sequence
 from cfswarm.deploy.config import VehicleConfig, default_dry_run_config_path, load_config
 from cfswarm.deploy.station.inputs import TickInput
 from cfswarm.deploy.station.loop import Seeds, Station
-from cfswarm.deploy.station.runner import make_policy
+from cfswarm.deploy.station.runner import forward_poses, make_policy
 
 
 class TickMocap:
-    """The tick's mocap stages on every frame of the source, in a thread; `on_frame` after each."""
+    """The tick's tracker on every frame of the source, in a thread, and the flight's pose forwarding (`forwarder`);
+    `on_frame` after each frame's poses were forwarded (on the source's reader thread)."""
 
     def __init__(self, station: Station, source, on_frame: Callable[[object], None] | None = None):
         self.station, self.source, self.on_frame = station, source, on_frame
         self.events: list = []
+        self._stack = contextlib.ExitStack()
+        self.forwarder = forward_poses(station, station.links, source, self._stack)
+        if on_frame is not None:
+            source.listen(lambda frame: (self.forwarder.forward_frame(frame), on_frame(frame)))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="tick-mocap", daemon=True)
 
@@ -34,10 +41,7 @@ class TickMocap:
         while not self._stop.is_set():
             frame = self.source.wait(0.01)
             if frame is not None:
-                tracking = self.station.track(TickInput(frame.t_ns, frame, ()))
-                self.station.forward_poses(tracking.updated)
-                if self.on_frame is not None:
-                    self.on_frame(frame)
+                self.station.track(TickInput(frame.t_ns, frame, ()))
             self.events.extend(self.source.events())
 
     @property
@@ -47,6 +51,7 @@ class TickMocap:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(5.0)
+        self._stack.close()
         self.station.close()
 
 

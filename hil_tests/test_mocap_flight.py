@@ -1,7 +1,7 @@
 """Dry-run flights of 3 virtual Crazyflies that know where they are only through the mocap chain:
 
     virtual physics -> TruthBoard -> NatNet emulator (its own process) -> real libmotioncapture client
-    (its own process) -> the tick's tracker and pose-forwarding stages (Station.track, Station.forward_poses)
+    (its own process) -> the pose forwarding off the tick (runner.forward_poses), the tick's tracker beside it
     -> real cflib extpose over udp:// -> virtual estimator
 
 The rest of the tick (modes, policy, setpoints) is left out: the tests fly with their own commands.
@@ -49,8 +49,8 @@ class MocapRig:
         self.links = CflibSwarm(self.virtual.uris, names=NAMES, config=link_config)
         self.links.connect_all(15.0)
         station = mocap_station(NAMES, self.virtual.uris, self.links)
-        self.tracker, self.forwarder = station.tracker, station.pose_forwarder
         self.mocap = TickMocap(station, self.source).start()
+        self.tracker, self.forwarder = station.tracker, self.mocap.forwarder
         self.source_ready()
 
     def source_ready(self, timeout_s: float = 15.0) -> None:

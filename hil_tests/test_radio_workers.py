@@ -40,7 +40,7 @@ def two_radio_config():
 def test_a_dongle_is_one_worker_whatever_its_channels():
     assert dongle_of("radio://0/80/2M") == dongle_of("radio://0/20/2M") == "radio://0"
     assert dongle_of("radio://1/80/2M") == "radio://1"
-    assert dongle_of("udp://127.0.0.1:19850") == "udp://127.0.0.1:19850"
+    assert dongle_of("udp://127.0.0.1:19850") == dongle_of("udp://127.0.0.1:19851") == "udp://"  # unnamed: one
 
 
 def test_a_dry_run_with_per_radio_workers_lands_everyone_and_replays_bit_exact(tmp_path, toc_cache):

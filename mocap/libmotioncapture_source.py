@@ -7,6 +7,11 @@ crash there is a `CLIENT_DIED` event and a reconnect, and this process never wai
 
 The worker stamps each frame with time.monotonic_ns() the moment `waitForNextFrame` returns. On Linux
 CLOCK_MONOTONIC is one system-wide clock, so that stamp is the host's receipt time in this process too.
+
+A thread of this process reads the worker's pipe as messages arrive (`_PipeReader`): each frame goes at once to
+the listener given to `listen` (the flight's pose forwarder: poses leave at the mocap's pace, whatever the tick
+is doing, docs/radio-model.md §10), and every message waits for the caller's next `poll`/`wait`, which runs the
+state machine and the watchdog on the caller's thread as before.
 """
 
 from __future__ import annotations
@@ -15,18 +20,25 @@ import collections
 import ctypes
 import enum
 import ipaddress
+import logging
 import multiprocessing as mp
 import os
 import resource
 import signal
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from types import MappingProxyType
 
 from cfswarm.mocap.frame import BodyPose, MocapFrame
 from cfswarm.mocap.source import BodyCheck, EventKind, MocapError, MocapEvent, ignore_stop_signals
+
+logger = logging.getLogger(__name__)
+
+# What `listen` takes: called on the pipe reader's thread with each frame as delivered (tracked bodies only).
+FrameListener = Callable[[MocapFrame], None]
 
 # The configuration keys each compiled-in backend reads (libmotioncapture src/motioncapture.cpp);
 # `hostname` comes from MocapConfig.host. Vicon's point-cloud key really is spelled "pointclout".
@@ -137,6 +149,42 @@ def _client_main(kind: str, client_config: dict[str, str], conn: Connection, par
         conn.send(("frame", t_ns, frame_number, bodies))
 
 
+class _PipeReader:
+    """Reads one client worker's pipe on a thread of its own until its end of file: a frame goes to the source's
+    listener the moment it arrives; every message (a frame's as its reported bodies) then waits in `messages`,
+    ending with ("ended",), for the caller's thread."""
+
+    def __init__(self, conn: Connection, tap: Callable[[int, int, dict[str, BodyPose]], None], name: str):
+        self.conn = conn
+        self.messages: collections.deque[tuple] = collections.deque()
+        self.arrived = threading.Condition()
+        self._tap = tap
+        self.thread = threading.Thread(target=self._run, name=f"{name}-reader", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                message = self.conn.recv()
+            except (EOFError, OSError):  # the worker ended (or was killed): the caller restarts it
+                message = ("ended",)
+            if message[0] == "frame":
+                _, t_ns, frame_number, reported = message
+                bodies = {name: BodyPose(position, quaternion, True) for name, position, quaternion in reported}
+                self._tap(t_ns, frame_number, bodies)
+                message = ("frame", t_ns, frame_number, bodies)
+            with self.arrived:
+                self.messages.append(message)
+                self.arrived.notify()
+            if message[0] == "ended":
+                return
+
+    def wait(self, timeout_s: float) -> None:
+        with self.arrived:
+            if not self.messages:
+                self.arrived.wait(timeout_s)
+
+
 class ClientState(enum.Enum):
     IDLE = "idle"
     STARTING = "starting"  # worker process spawned, importing
@@ -163,6 +211,10 @@ class LibMotionCaptureSource:
         self.connects = 0
         self._process: mp.process.BaseProcess | None = None
         self._conn: Connection | None = None
+        self._reader: _PipeReader | None = None
+        self._listener: FrameListener | None = None
+        self._listener_lock = threading.Lock()  # held while the listener runs: `listen` waits for it
+        self.listener_errors = 0
         self._since_ns = 0  # when the current state began
         self._last_frame_ns: int | None = None
         self._silent = False
@@ -186,6 +238,24 @@ class LibMotionCaptureSource:
         self._kill()
         self.state = ClientState.CLOSED
 
+    def listen(self, listener: FrameListener | None) -> None:
+        """Hand each frame to `listener` as it arrives, on the pipe reader's thread, before any poll or wait
+        returns it: the frame as the mocap delivered it, its tracked bodies only. None stops; once this returns,
+        the previous listener is not running and will not be called again."""
+        with self._listener_lock:
+            self._listener = listener
+
+    def _tap(self, t_ns: int, frame_number: int, bodies: dict[str, BodyPose]) -> None:
+        with self._listener_lock:
+            if self._listener is None:
+                return
+            try:
+                self._listener(MocapFrame(t_ns, bodies, frame_number))
+            except Exception as error:  # noqa: BLE001 - a listener's bug must not stop the frames reaching the loop
+                self.listener_errors += 1
+                if self.listener_errors == 1:
+                    logger.warning("mocap frame listener failed: %s: %s", type(error).__name__, error)
+
     def __enter__(self) -> "LibMotionCaptureSource":
         self.start()
         return self
@@ -205,6 +275,7 @@ class LibMotionCaptureSource:
         self._process.start()
         child_end.close()
         self._conn = parent_end
+        self._reader = _PipeReader(parent_end, self._tap, self._process.name)
         self._enter(ClientState.STARTING)
 
     def _kill(self) -> None:
@@ -212,9 +283,11 @@ class LibMotionCaptureSource:
             if self._process.is_alive():
                 self._process.kill()
             self._process.join(timeout=5)
+        if self._reader is not None:
+            self._reader.thread.join(timeout=5)  # the dead worker's end of file ends it: then the pipe can close
         if self._conn is not None:
             self._conn.close()
-        self._process = self._conn = None
+        self._process = self._conn = self._reader = None
 
     def _enter(self, state: ClientState) -> None:
         self.state = state
@@ -247,8 +320,8 @@ class LibMotionCaptureSource:
             if now >= deadline:
                 return None
             step_s = min(deadline - now, self._next_watch_ns() - now) / 1e9
-            if self._conn is not None:
-                self._conn.poll(max(step_s, 0.0))
+            if self._reader is not None:
+                self._reader.wait(max(step_s, 0.0))
             else:
                 time.sleep(max(step_s, 0.0))
 
@@ -279,10 +352,9 @@ class LibMotionCaptureSource:
         )
 
     def _receive(self) -> None:
-        while self._conn is not None and self._conn.poll(0):
-            try:
-                message = self._conn.recv()
-            except (EOFError, OSError):
+        while self._reader is not None and self._reader.messages:
+            message = self._reader.messages.popleft()
+            if message[0] == "ended":
                 self._lost_worker()
                 return
             if message[0] == "frame":
@@ -311,8 +383,8 @@ class LibMotionCaptureSource:
             EventKind.CLIENT_DIED, f"the {self.config.type} client process ended ({how}), e.g. on a garbled datagram"
         )
 
-    def _on_frame(self, t_ns: int, frame_number: int, reported: list) -> None:
-        bodies = {name: BodyPose(position, quaternion, True) for name, position, quaternion in reported}
+    def _on_frame(self, t_ns: int, frame_number: int, reported: dict[str, BodyPose]) -> None:
+        bodies = dict(reported)
         if "" in bodies:
             # libmotioncapture learns names only at connect; '' means it never got or lost the model.
             self._restart(
@@ -323,8 +395,8 @@ class LibMotionCaptureSource:
         absent = self._configured - bodies.keys()
         for name in absent:
             bodies[name] = BodyPose(self._last_positions.get(name, (0.0, 0.0, 0.0)), tracked=False)
-        for name, position, _ in reported:
-            self._last_positions[name] = position
+        for name, pose in reported.items():
+            self._last_positions[name] = pose.position
         frame = MocapFrame(t_ns, bodies, frame_number)
         if self._silent:
             gap_ms = (t_ns - self._last_frame_ns) / 1e6 if self._last_frame_ns else (t_ns - self._since_ns) / 1e6

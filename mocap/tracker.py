@@ -91,6 +91,11 @@ class Tracker:
         # The mocap thread updates while the control loop reads.
         self._lock = threading.Lock()
 
+    def twin(self) -> "Tracker":
+        """A tracker of its own with this one's rule (agents, bodies, limits), for another reader of the frames:
+        the pose forwarder, which sees every frame, where the tick sees the newest at each tick."""
+        return Tracker(self.agents, self.limits)
+
     def update(self, frame: MocapFrame) -> list[str]:
         """Take one frame; returns the agents that got a valid pose from it."""
         with self._lock:

@@ -5,7 +5,8 @@ A `RadioWorker` is a SwarmLinks in the station process: its `WorkerLink`s are Ve
 down a pipe to a child process, where the real CflibSwarm of that dongle's Crazyflies connects, decodes the
 telemetry, streams setpoints and poses and repeats the manoeuvres, on its own interpreter lock. The child
 sends back each link's Telemetry when it changes and its manoeuvre reports; a link's `telemetry()` is the
-latest one received, so the tick reads (and records) plain values and replay stays exact.
+latest one received, so the tick reads (and records) plain values and replay stays exact. A tick's setpoints and
+a frame's poses go down as one message per worker (`held_casts`), not one per vehicle.
 
 The worker dies with the station: it exits on the pipe's end of file (the station process gone, a SIGKILL
 included) and Linux kills it when its parent dies; it ignores SIGINT, SIGTERM and SIGHUP, which reach the
@@ -15,11 +16,13 @@ ways between the station and its own child only: nothing from outside the statio
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import multiprocessing as mp
 import os
 import threading
+from collections.abc import Iterable, Iterator
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures import ThreadPoolExecutor
@@ -82,7 +85,10 @@ class _Worker:
                 message = self.conn.recv()
                 if message[0] == "exit":
                     break
-                if message[0] == "cast":
+                if message[0] == "casts":  # one tick's setpoints or one frame's poses, in the order sent
+                    for cast in message[1]:
+                        self.cast(*cast)
+                elif message[0] == "cast":
                     self.cast(*message[1:])
                 else:  # ("call", id, index or None, method, args): blocking, one at a time, answered
                     self.calls.submit(self.call, *message[1:])
@@ -246,6 +252,10 @@ class RadioWorker:
         self.process.start()
         child_end.close()
         self._send_lock = threading.Lock()
+        # Only one thread may reap the child: two waitpid()s race, and the loser's Process reads "alive" for an
+        # instant after the winner reaped it (the receiver's join in _died against close_all's).
+        self._reap_lock = threading.Lock()
+        self._held = threading.local()  # a thread's casts while it holds them (held_casts)
         self._pending: dict[int, Future] = {}
         self._ids = itertools.count()
         self._dead: str | None = None
@@ -269,15 +279,18 @@ class RadioWorker:
         self.call(None, "reboot", (list(names), timeout_s), timeout_s * 3)
 
     def close_all(self) -> None:
+        """Asks the worker to close its links and exit, kills it after EXIT_WAIT_S; returns once it is reaped."""
         if self._dead is None:
             try:
                 self._send(("exit",))
             except LinkError:
                 pass
-        self.process.join(EXIT_WAIT_S)
-        if self.process.is_alive():
-            self.process.kill()
+        with self._reap_lock:
             self.process.join(EXIT_WAIT_S)
+            if self.process.exitcode is None:
+                self.process.kill()
+                self.process.join(EXIT_WAIT_S)
+        self._receiver.join(EXIT_WAIT_S)  # it ends on the pipe's end of file, which the exit just gave it
         self._conn.close()
 
     @property
@@ -299,7 +312,21 @@ class RadioWorker:
             ) from None
 
     def cast(self, index: int, method: str, args: tuple) -> None:
-        self._send(("cast", index, method, args))
+        held = getattr(self._held, "casts", None)
+        if held is not None:
+            held.append((index, method, args))
+        else:
+            self._send(("cast", index, method, args))
+
+    def hold(self) -> None:
+        """From now on this thread's casts wait for `release`, which sends them as one message."""
+        self._held.casts = []
+
+    def release(self) -> None:
+        """Sends the casts held since `hold`, in order, in one message (LinkError when the worker is gone)."""
+        held, self._held.casts = getattr(self._held, "casts", None), None
+        if held:
+            self._send(("casts", held))
 
     def call(self, index: int | None, method: str, args: tuple, timeout_s: float) -> Any:
         call_id = next(self._ids)
@@ -347,7 +374,8 @@ class RadioWorker:
 
     def _died(self) -> None:
         """Every link of the dongle is down from now: the tick sees it as lost links and lands the rest."""
-        self.process.join(0.5)
+        with self._reap_lock:
+            self.process.join(0.5)
         self._dead = (
             f"radio worker {self.spec.dongle} ended (exit code {self.process.exitcode}); its "
             f"Crazyflies {', '.join(self.spec.names)} are out of reach"
@@ -361,10 +389,32 @@ class RadioWorker:
 
 def dongle_of(radio: str) -> str:
     """The dongle of a radio name (`radio://K/CHANNEL/RATE` -> `radio://K`): one process may open a Crazyradio,
-    so its channels share a worker (docs/radio-model.md §9). Any other radio name (a udp one) is its own."""
+    so its channels share a worker (docs/radio-model.md §9). The udp vehicles that name no radio share one worker
+    (`udp://`); any other radio name is its own."""
     if radio.startswith("radio://"):
         return "radio://" + radio[len("radio://") :].split("/", 1)[0]
+    if radio.startswith("udp://"):
+        return "udp://"
     return radio
 
 
-__all__ = ["RadioWorker", "WorkerLink", "WorkerSpec", "dongle_of"]
+@contextlib.contextmanager
+def held_casts(links: Iterable[object]) -> Iterator[list[str]]:
+    """Within the block, the sends of this thread to `links` that live in radio workers are held, and at its end
+    each worker's go down as one message; yields a list that then holds one problem line per worker found gone.
+    Links of other kinds send at once, as always."""
+    workers = list({id(link.worker): link.worker for link in links if isinstance(link, WorkerLink)}.values())
+    problems: list[str] = []
+    for worker in workers:
+        worker.hold()
+    try:
+        yield problems
+    finally:
+        for worker in workers:
+            try:
+                worker.release()
+            except LinkError as error:
+                problems.append(f"{', '.join(worker.spec.names)}: not sent: {error}")
+
+
+__all__ = ["RadioWorker", "WorkerLink", "WorkerSpec", "dongle_of", "held_casts"]

@@ -3,8 +3,9 @@
 `Station.tick` is the whole pipeline, stage after stage; each stage is a small function or object with
 typed inputs and outputs. The tick reads only its TickInput (recorded) and the station's own state, and
 its clock is the input's `t_ns`, so a replay of the recorded inputs reproduces every output bit for bit.
-Sending (pose forwarding, setpoints) and recording are the tick's only side effects; a replay runs
-without vehicles.
+Sending setpoints and recording are the tick's only side effects; a replay runs without vehicles. The mocap
+poses reach the Crazyflies off the tick, as each frame arrives (deploy/pose_forwarding.py, docs/radio-model.md
+§10), so that a late tick delays no pose.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from typing import Sequence
 import numpy as np
 
 from cfswarm.deploy.config import FlightConfig, WorkspaceConfig
-from cfswarm.deploy.pose_forwarding import make_pose_forwarder
 from cfswarm.deploy.radio.base import VehicleLink, VehicleStatus
 from cfswarm.deploy.recording.messages import SetpointKind
 from cfswarm.deploy.station.belief import Beliefs, CommGraph
@@ -303,7 +303,7 @@ class Station:
         step_timings: dict[int, StepTiming] | None = None,
         pipeline: PolicyPipeline | None = None,
     ):
-        """With `links` a flight: poses and setpoints are sent, policy steps run on a worker. Without, nothing
+        """With `links` a flight: setpoints are sent, policy steps run on a worker. Without, nothing
         is sent and steps run inline: on the ticks of `step_timings` (a replay), or when due (tests).
         `pipeline`: a distributed flight's (its agents run the consensus and the policy, docs/distribution.md §5)."""
         self.cfg = cfg
@@ -312,10 +312,6 @@ class Station:
         policy.reset(seeds.policy)
         self.seeds = seeds
         self.tracker = Tracker({v.name: v.rigid_body for v in cfg.vehicles})
-        # First what can refuse the radios (LinkError), before the planner starts its worker.
-        self.pose_forwarder = (
-            make_pose_forwarder(cfg, dict(zip(self.names, links)), self.tracker) if links is not None else None
-        )
         pipeline = pipeline or PolicyPipeline(cfg, policy, environment, seeds.sensor)
         self.planner: InlinePlanner | LivePlanner = (
             LivePlanner(pipeline) if links is not None else InlinePlanner(pipeline, step_timings)
@@ -344,12 +340,11 @@ class Station:
 
     # ---------------------------------------------------------------------------------------------
     def tick(self, inputs: TickInput) -> TickOutput:
-        """tracker -> pose forwarding -> health and modes -> on policy steps: [sensor -> graph -> consensus
+        """tracker -> health and modes -> on policy steps: [sensor -> graph -> consensus
         -> observation -> policy] (planner.py) -> command mapping -> safety filter -> streaming -> recorder."""
         t = inputs.t_ns
         schedule = self.start_clock(t)
         tracking = self.track(inputs)
-        self.forward_poses(tracking.updated)
         supervision = self.supervise(inputs, tracking.tracks, schedule)
         self.commands.release(supervision.changes)
         events = [mode_change_event(t, self.names[c.agent], c) for c in supervision.changes]
@@ -380,8 +375,6 @@ class Station:
 
     def close(self) -> None:
         self.planner.close()
-        if self.pose_forwarder is not None:
-            self.pose_forwarder.close()
 
     def lost_agents(self) -> frozenset[int]:
         """The agents whose process has left a distributed flight (their vehicles must land); none in-process."""
@@ -409,11 +402,6 @@ class Station:
         """The tracker's view of every agent at this tick, and the agents this frame gave a valid pose."""
         updated = self.tracker.update(inputs.frame) if inputs.frame is not None else []
         return Tracking(self.tracker.tracks(inputs.t_ns), tuple(updated))
-
-    def forward_poses(self, updated: Sequence[str]) -> None:
-        """External pose to every Crazyflie this frame tracked, at the mocap rate: its estimator needs it."""
-        if self.pose_forwarder is not None and updated:
-            self.pose_forwarder.forward(list(updated))
 
     def supervise(self, inputs: TickInput, tracks: dict[str, AgentTrack], schedule: FlightSchedule) -> Supervision:
         """Health verdicts, then each agent's mode on the schedule (first tick: takeoff), its takeoff and its

@@ -27,6 +27,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 from cfswarm.deploy.config import FlightConfig, config_to_dict
+from cfswarm.deploy.pose_forwarding import make_pose_forwarder
 from cfswarm.deploy.radio.base import LinkError
 from cfswarm.deploy.recording.live import (
     LIVE_SOURCE,
@@ -74,6 +75,7 @@ SWITCH_INTERVAL_S = 0.0005
 FIRST_TELEMETRY_WAIT_S = 1.0
 AGENTS_JOIN_TIMEOUT_S = 60.0  # a distributed flight's agent processes all joined, or nothing takes off
 AGENT_SOURCE = "agent"  # events about a distributed flight's agent processes
+POSE_SOURCE = "poses"  # the event saying what the pose forwarder sent, at the end of the loop
 BOOT_POSITION_M = 0.02  # an estimate this close to the filter's boot position has not been fed since a boot
 
 
@@ -396,6 +398,27 @@ def run_loop(
     return ticks
 
 
+def forward_poses(station: Station, links, mocap, stack: contextlib.ExitStack):
+    """From now until the stack closes, each mocap frame's poses go to the vehicles as the frame arrives, off the
+    tick (deploy/pose_forwarding.py, docs/radio-model.md §10), through a tracker with the station's rule; at the
+    end the log gets what was forwarded. Returns the forwarder; LinkError (naming the fix) when broadcast cannot
+    reach the radios."""
+    forwarder = make_pose_forwarder(station.cfg, dict(zip(station.names, links)), station.tracker.twin())
+    stack.callback(forwarder.close)
+
+    def stop() -> None:
+        mocap.listen(None)  # returns once no frame is being forwarded
+        record_event(
+            StationEvent(time.monotonic_ns(), Severity.INFO, forwarder.describe(), POSE_SOURCE),
+            station.recorder,
+            None,
+        )
+
+    mocap.listen(forwarder.forward_frame)
+    stack.callback(stop)
+    return forwarder
+
+
 def land_lost_agents(
     station: Station, requests: tuple[Operator, ...], lost: set[int], t_ns: int, view
 ) -> tuple[Operator, ...]:
@@ -641,6 +664,7 @@ def fly(
             stack.callback(pipeline.close)
         station = Station(cfg, policy, seeds, environment, links, station_recorder, pipeline=pipeline)
         stack.callback(station.close)
+        forward_poses(station, links, mocap, stack)
         # The policy worker holds the GIL in its Python-level stretches; a short switch interval keeps the
         # loop thread from waiting the default 5 ms each time it needs the GIL back.
         stack.callback(sys.setswitchinterval, sys.getswitchinterval())

@@ -12,6 +12,7 @@ from typing import Sequence
 
 from cfswarm.deploy.config import FlightConfig
 from cfswarm.deploy.radio.base import LinkError, VehicleLink
+from cfswarm.deploy.radio.radio_worker import held_casts
 from cfswarm.deploy.station.events import Severity, StationEvent
 from cfswarm.deploy.trajectory_file import TRAJECTORY_ID
 from cfswarm.deploy.recording.messages import SetpointKind as SetpointKind  # re-exported: what /setpoint records
@@ -45,7 +46,13 @@ class SetpointStreamer:
         self.links = list(links)
 
     def send(self, setpoints: Sequence[Setpoint], keep_alive: bool) -> list[str]:
-        """Returns one problem line per failed send (the caller logs them as events)."""
+        """Returns one problem line per failed send (the caller logs them as events). The links in a radio worker
+        get the tick's sends as one message per worker (docs/radio-model.md §9)."""
+        with held_casts(self.links) as unsent:
+            problems = self._send(setpoints, keep_alive)
+        return problems + unsent
+
+    def _send(self, setpoints: Sequence[Setpoint], keep_alive: bool) -> list[str]:
         problems = []
         for setpoint in setpoints:
             link = self.links[setpoint.agent]
