@@ -59,7 +59,13 @@ def make_policy(spec: str, config: EnvConfig, backend: str = "torchscript", seed
     if spec in BASELINES:
         baseline: Policy = BASELINES[spec]()
         return baseline
-    return load_policy(spec, expected=config.observation_spec, action_scale=config.physics.accel, backend=backend)
+    return load_policy(
+        spec,
+        expected=config.observation_spec,
+        action_scale=config.physics.accel,
+        backend=backend,
+        sensor_sigma_n=config.gp.sigma_n,  # a residual actor's base is tuned like the classical baseline
+    )
 
 
 def evaluate(

@@ -4,7 +4,8 @@ and `export_checkpoint`, which writes it from a training checkpoint (`cfswarm ex
 The sidecar carries the environment the actor was trained under (from which its observation spec
 and action scale, MPE force u = scale * a, are derived), the network, the trainer's settings with
 their hash, and the sha256 of both model files so that a swapped or truncated file is refused at
-load time (policy/runtime.py).
+load time (policy/runtime.py). A residual actor's sidecar also names its base controller and range
+(`base`, docs/policy.md §5): the model's output alone is not the policy.
 """
 
 from __future__ import annotations
@@ -21,9 +22,13 @@ from cfswarm.policy.checkpoint import BEST_NAME, CHECKPOINT_NAME, load_checkpoin
 from cfswarm.policy.env import EnvConfig
 from cfswarm.policy.networks import Actor, NetworkConfig
 from cfswarm.policy.observation import ObservationSpec
+from cfswarm.policy.residual import ResidualSpec
 
 FORMAT_NAME = "cfswarm-policy"
-FORMAT_VERSION = 2  # 2: the sidecar carries the whole training environment (docs/policy.md §2)
+# 2: the sidecar carries the whole training environment (docs/policy.md §2); 3: and a residual actor's base
+# controller (§5), which a version-2 reader would ignore, flying the residual alone
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (2, 3)
 INPUT_NAMES = ("image", "velocity")
 OUTPUT_NAME = "action"
 ONNX_OPSET = 17
@@ -55,6 +60,7 @@ class PolicyMetadata:
     environment: EnvConfig
     network: dict[str, Any] = field(default_factory=dict)  # NetworkConfig.to_dict() of the actor
     training: dict[str, Any] = field(default_factory=dict)  # the trainer's settings, steps and updates
+    base: ResidualSpec | None = None  # a residual actor's base controller and range; None: the actor is the policy
     format_version: int = FORMAT_VERSION
 
     @property
@@ -68,7 +74,8 @@ class PolicyMetadata:
     def to_dict(self, files: dict[str, dict[str, str]]) -> dict[str, Any]:
         h = self.observation.half_size
         physics = self.environment.physics
-        return {
+        base = {} if self.base is None else {"base": self.base.to_dict()}
+        return base | {
             "format": FORMAT_NAME,
             "format_version": self.format_version,
             "environment": self.environment.to_dict(),
@@ -162,12 +169,16 @@ def export_checkpoint(checkpoint: Path, out: Path) -> ExportedFiles:
         actor = Actor(network)
         actor.load_state_dict(saved["networks"]["actor"])
         steps, updates = int(saved["run"]["step"]), int(saved["run"]["updates"])
+        base = ResidualSpec.of_training(saved["config"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise ValueError(
             f"{checkpoint}: a format-2 checkpoint without a usable actor, environment or network "
             f"({error.__class__.__name__}: {error}); export another checkpoint"
         ) from None
     metadata = PolicyMetadata(
-        env_config, network=network.to_dict(), training={"trainer": saved["config"], "steps": steps, "updates": updates}
+        env_config,
+        network=network.to_dict(),
+        training={"trainer": saved["config"], "steps": steps, "updates": updates},
+        base=base,
     )
     return export_actor(actor, out, metadata)

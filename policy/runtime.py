@@ -3,7 +3,8 @@
 Every way a file can be wrong is refused with a `PolicyFileError` (not a policy, unreadable,
 wrong format version, model file missing or altered) or a `PolicyMismatchError` (a good policy
 built for another observation: channels, image size, workspace, encoding, action scale), and the
-message says what was expected and how to fix it.
+message says what was expected and how to fix it. A residual actor (its sidecar names a `base`
+controller, docs/policy.md §5) acts as that controller plus the model's output (policy/residual.py).
 """
 
 from __future__ import annotations
@@ -17,14 +18,15 @@ from typing import Any
 import numpy as np
 from cfswarm.policy.export import (
     FORMAT_NAME,
-    FORMAT_VERSION,
     INPUT_NAMES,
     OUTPUT_NAME,
+    READABLE_VERSIONS,
     file_sha256,
     sidecar_path,
 )
 from cfswarm.policy.env import EnvConfig
 from cfswarm.policy.observation import Observation, ObservationSpec
+from cfswarm.policy.residual import ResidualActions, ResidualSpec
 
 ActorFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (image, velocity) batches -> actions
 
@@ -54,16 +56,16 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         raise PolicyFileError(f"{sidecar}: not a cfswarm policy sidecar (not JSON: {error})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
         raise PolicyFileError(f"{sidecar}: not a cfswarm policy (its 'format' is not {FORMAT_NAME!r})")
-    if data.get("format_version") != FORMAT_VERSION:
+    if data.get("format_version") not in READABLE_VERSIONS:
         raise PolicyFileError(
-            f"{sidecar}: policy format version {data.get('format_version')!r}, this cfswarm reads version "
-            f"{FORMAT_VERSION}; re-export the actor with this cfswarm's export_actor"
+            f"{sidecar}: policy format version {data.get('format_version')!r}, this cfswarm reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}; re-export the actor with this cfswarm's export_actor"
         )
     missing = [key for key in _REQUIRED_KEYS if key not in data]
     if missing:
         raise PolicyFileError(f"{sidecar}: policy metadata lacks {', '.join(missing)}; re-export the actor")
-    for key in ("environment", "observation", "action", "files"):
-        if not isinstance(data[key], dict):
+    for key in ("environment", "observation", "action", "files", "base"):
+        if key in data and not isinstance(data[key], dict):
             raise PolicyFileError(f"{sidecar}: '{key}' is {type(data[key]).__name__}, not a table; re-export the actor")
     return data
 
@@ -79,9 +81,10 @@ def spec_mismatches(policy: ObservationSpec, running: ObservationSpec) -> list[s
 
 
 class ExportedPolicy:
-    """An exported actor behind the Policy interface, on TorchScript (default) or onnxruntime."""
+    """An exported actor behind the Policy interface, on TorchScript (default) or onnxruntime. A residual
+    actor's base controller is tuned to `sensor_sigma_n` (default: the sigma_n it was trained with)."""
 
-    def __init__(self, path: Path, metadata: dict[str, Any], backend: str):
+    def __init__(self, path: Path, metadata: dict[str, Any], backend: str, sensor_sigma_n: float | None = None):
         self.path = path
         self.metadata = metadata
         self.backend = backend
@@ -107,6 +110,9 @@ class ExportedPolicy:
                     f"{path}.json: {key} is {written!r} but the environment it was trained under gives {trained!r}; "
                     "the sidecar was edited: restore the one written by export, or re-export the actor"
                 )
+        self.residual = self._residual(sensor_sigma_n)
+        if self.residual is not None:
+            self.name = f"{path.stem} ({backend}, residual on {self.residual.spec.controller})"
         if metadata["action"].get("dim") != ACTION_DIM:
             raise PolicyFileError(
                 f"{self.path}.json: action.dim is {metadata['action'].get('dim')!r}; a cfswarm policy outputs "
@@ -114,6 +120,19 @@ class ExportedPolicy:
             )
         self._run = self._load_model(Path(f"{path}.{'onnx' if backend == 'onnx' else 'pt'}"))
         self._warm_up()
+
+    def _residual(self, sensor_sigma_n: float | None) -> ResidualActions | None:
+        """The base controller a residual actor's output is added to; None for a plain actor."""
+        if "base" not in self.metadata:
+            return None
+        try:
+            spec = ResidualSpec.from_dict(self.metadata["base"])
+        except ValueError as error:
+            raise PolicyFileError(
+                f"{self.path}.json: 'base' is unusable ({error}); restore the sidecar written by export, or re-export"
+            ) from None
+        sigma_n = self.environment.gp.sigma_n if sensor_sigma_n is None else sensor_sigma_n
+        return ResidualActions(spec, sigma_n, self.environment.physics)
 
     def _positive_number(self, key: str, meaning: str) -> float:
         """metadata["action"][key] as a finite positive float, or a PolicyFileError naming file and key."""
@@ -231,7 +250,7 @@ class ExportedPolicy:
         velocities = np.ascontiguousarray(np.asarray(observation.velocities, dtype=np.float32).reshape(-1, 2))
         actions = self._run(flat_images, velocities)
         result: np.ndarray = np.clip(actions.astype(np.float64), -1.0, 1.0).reshape(lead + (2,))
-        return result
+        return result if self.residual is None else self.residual(observation, result)
 
 
 def load_policy(
@@ -239,15 +258,17 @@ def load_policy(
     expected: ObservationSpec | None = None,
     action_scale: float | None = None,
     backend: str = "torchscript",
+    sensor_sigma_n: float | None = None,
 ) -> ExportedPolicy:
     """Load an exported policy (its stem or any of its three files) and, when the running
-    configuration is given, refuse it unless it fits (PolicyFileError, PolicyMismatchError)."""
+    configuration is given, refuse it unless it fits (PolicyFileError, PolicyMismatchError).
+    `sensor_sigma_n`: the running sensor's noise, to which a residual actor's base controller is tuned."""
     if backend not in BACKENDS:
         raise ValueError(f"backend {backend!r} is not one of {BACKENDS}")
     path = Path(path)
     metadata = read_metadata(path)
     stem = sidecar_path(path).with_suffix("")
-    policy = ExportedPolicy(stem, metadata, backend)
+    policy = ExportedPolicy(stem, metadata, backend, sensor_sigma_n)
     if expected is not None or action_scale is not None:
         policy.check_compatible(expected or policy.spec, action_scale)
     return policy

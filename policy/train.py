@@ -16,6 +16,13 @@ every visited state with its action a*, learner's states included (as DAgger doe
 becomes TD3+BC's, with the weight w decayed like the exploration noise:
     L_pi = -(1/N) sum_i Q_i / mean|Q_i| + w * mean ||pi(o^i, v^i) - a*^i||^2 + 1e-3 * mean(pre-tanh^2)
 Dividing by mean|Q| (no gradient) makes w mean the same at any return scale.
+
+Residual mode (`residual_scale > 0`, with the classical demonstrator; docs/policy.md §5): the actor learns a
+correction to the classical controller, a = clip(a* + residual_scale * pi(o, v), -1, 1) (policy/residual.py),
+its last layer starting at zero so that the untrained policy is the classical controller. The critic learns
+the value of the total action; the target policy composes on the successor's label a*'; the guided loss's
+w * ||a - a*||^2 now keeps the residual small. `critic_only_updates` lets the critic learn the controller's
+value before the actor moves.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ from cfswarm.policy.metrics import EpisodeMetrics, MetricsAccumulator
 from cfswarm.policy.networks import Actor, Critic, NetworkConfig
 from cfswarm.policy.observation import Observation
 from cfswarm.policy.reporting import MetricsLogger, ProgressBar, plot_learning_curves
+from cfswarm.policy.residual import ResidualActions, ResidualSpec, compose
 from cfswarm.policy.scenario import Scenario
 
 
@@ -77,6 +85,8 @@ class TrainConfig:
     demo_weight_start: float = 0.0  # w of the guided actor loss, decayed linearly like the noise
     demo_weight_end: float = 0.0
     demo_envs: int = 0  # environments the demonstrator keeps flying (with noise) after the warm-up
+    residual_scale: float = 0.0  # > 0: the actor is a residual of this range on the demonstrator (module doc)
+    critic_only_updates: int = 0  # the first updates train the critic alone (the actor waits for a usable Q)
     eval_every: int = 20_000  # transitions between evaluations (deterministic policy)
     eval_episodes: int = 20
     checkpoint_every: int = 50_000
@@ -106,6 +116,12 @@ class TrainConfig:
             raise ValueError(f"precision {self.precision!r} is not one of 'auto', 'float32', 'bfloat16'")
         if not 0 <= self.demo_envs <= self.n_envs:
             raise ValueError(f"demo_envs {self.demo_envs} must lie in [0, n_envs = {self.n_envs}]")
+        if self.residual_scale:
+            if self.demonstrator != "classical":
+                raise ValueError("residual_scale needs demonstrator = 'classical': the residual is added to its action")
+            self.residual_spec()  # a ValueError names a bad range
+        if self.critic_only_updates < 0:
+            raise ValueError(f"critic_only_updates {self.critic_only_updates} must be >= 0")
 
     def env_config(self) -> EnvConfig:
         """The one environment of the run, exported with the actor (docs/policy.md §2): the top-level keys,
@@ -132,6 +148,10 @@ class TrainConfig:
 
     def network_config(self) -> NetworkConfig:
         return NetworkConfig(image_size=self.image_size, encoder=self.encoder)
+
+    def residual_spec(self) -> ResidualSpec | None:
+        """The base controller and range of a residual actor (exported in its sidecar); None for a plain actor."""
+        return ResidualSpec.of_training(asdict(self))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
@@ -199,7 +219,7 @@ class ReplayBuffer:
     A row stores every agent's 3-channel image as float16 (built once, at collection: sampling only
     indexes, docs/policy.md §4), the velocities, the action taken, the demonstrator's action for that
     state (guided mode) and the reward that followed; a 32x32 step of 3 agents costs about 18 KB. The
-    last row of an episode holds the final observation and no action: it is a successor, never a start.
+    last row of an episode holds the final observation, its label and no action: a successor, never a start.
     """
 
     def __init__(self, capacity: int, n_streams: int, n_agents: int, image_size: int):
@@ -213,20 +233,18 @@ class ReplayBuffer:
         self.has_action = np.zeros(self.rows, dtype=bool)
         self.written = 0  # rows written in total (the write pointer is written % rows)
 
-    def add_observation(self, observation: Observation) -> int:
+    def add_observation(self, observation: Observation, demo_actions: np.ndarray | None = None) -> int:
         row = self.written % self.rows
         self.images[row] = observation.images
         self.velocities[row] = observation.velocities
+        if demo_actions is not None:
+            self.demo_actions[row] = demo_actions
         self.has_action[row] = False
         self.written += 1
         return row
 
-    def add_action(
-        self, row: int, actions: np.ndarray, rewards: np.ndarray, demo_actions: np.ndarray | None = None
-    ) -> None:
+    def add_action(self, row: int, actions: np.ndarray, rewards: np.ndarray) -> None:
         self.actions[row] = actions
-        if demo_actions is not None:
-            self.demo_actions[row] = demo_actions
         self.rewards[row] = rewards
         self.has_action[row] = True
 
@@ -248,6 +266,7 @@ class ReplayBuffer:
             "demo_actions": self.demo_actions[rows, streams],
             "next_images": self.images[following, streams],
             "next_velocities": self.velocities[following, streams],
+            "next_demo_actions": self.demo_actions[following, streams],
         }
 
     ARRAYS = ("images", "velocities", "actions", "demo_actions", "rewards", "has_action")
@@ -282,6 +301,11 @@ class Learner:
         # bfloat16 convolutions run fastest on channels-last tensors (oneDNN); float32 ones on the default
         layout = torch.channels_last if compute_dtype == torch.bfloat16 else torch.contiguous_format
         actor, critic = Actor(net), Critic(n_agents, net)
+        if config.residual_scale:  # the untrained residual is zero: the policy starts as its base controller
+            output = actor.mlp[-1]
+            assert isinstance(output, torch.nn.Linear)  # Actor's MLP ends with its output layer
+            torch.nn.init.zeros_(output.weight)
+            torch.nn.init.zeros_(output.bias)
         actor_target, critic_target = Actor(net), Critic(n_agents, net)
         actor_target.load_state_dict(actor.state_dict())
         critic_target.load_state_dict(critic.state_dict())
@@ -327,7 +351,11 @@ def replace_each_agent(actions: torch.Tensor, own: torch.Tensor) -> torch.Tensor
 
 
 def update(
-    learner: Learner, batch: dict[str, torch.Tensor], config: TrainConfig, imitation_weight: float = 0.0
+    learner: Learner,
+    batch: dict[str, torch.Tensor],
+    config: TrainConfig,
+    imitation_weight: float = 0.0,
+    train_actor: bool = True,
 ) -> dict[str, float]:
     layout = torch.channels_last if learner.compute_dtype == torch.bfloat16 else torch.contiguous_format
     velocities, actions, next_velocities = batch["velocities"], batch["actions"], batch["next_velocities"]
@@ -353,12 +381,18 @@ def update(
     # phase: autocast casts each weight once per region.)
     with autocast:
         with torch.no_grad():
-            next_actions = learner.actor_target(next_agent_images, next_velocities.flatten(0, 1)).reshape(b, n * 2)
-            next_q = learner.critic_target(next_team_images, next_velocities.flatten(1), next_actions)
+            next_actions = learner.actor_target(next_agent_images, next_velocities.flatten(0, 1)).reshape(b, n, 2)
+            if config.residual_scale:
+                next_actions = compose(batch["next_demo_actions"], next_actions.float(), config.residual_scale)
+            next_q = learner.critic_target(next_team_images, next_velocities.flatten(1), next_actions.flatten(1))
             target = batch["rewards"][:, None] + config.gamma * next_q.float()
         q = learner.critic(team_images, velocities.flatten(1), actions.flatten(1)).float()
     critic_loss = F.mse_loss(q, target)
     descend(learner.critic_optimizer, critic_loss, learner.critic, config.grad_clip)
+    losses = {"critic_loss": critic_loss.item(), "q_mean": q.mean().item()}
+    if not train_actor:
+        soft_update(learner.critic, learner.critic_target, config.tau)
+        return losses
 
     # Actor: for each agent i, the buffer's joint action with a^i replaced by the actor's; the critic's
     # image features do not depend on actions, so they are computed once and its head runs on all N at once.
@@ -367,6 +401,8 @@ def update(
             critic_features = learner.critic.encode(team_images)
         pre = learner.actor.preactivation(agent_images, velocities.flatten(0, 1)).float().reshape(b, n, 2)
         own = torch.tanh(pre)
+        if config.residual_scale:
+            own = compose(batch["demo_actions"], own, config.residual_scale)
         joint = replace_each_agent(actions, own).reshape(n * b, n * 2)
         q_own = learner.critic.head(critic_features.repeat(n, 1), velocities.flatten(1).repeat(n, 1), joint)
         q_own = q_own.float().reshape(n, b, 1)
@@ -380,15 +416,14 @@ def update(
         actor_loss = -q_own.mean() + regulariser
     descend(learner.actor_optimizer, actor_loss, learner.actor, config.grad_clip)
 
-    with torch.no_grad():
-        for net, target_net in ((learner.actor, learner.actor_target), (learner.critic, learner.critic_target)):
-            torch._foreach_lerp_(list(target_net.parameters()), list(net.parameters()), config.tau)
-    return {
-        "critic_loss": critic_loss.item(),
-        "actor_loss": actor_loss.item(),
-        "q_mean": q.mean().item(),
-        "imitation_loss": imitation.item(),
-    }
+    soft_update(learner.actor, learner.actor_target, config.tau)
+    soft_update(learner.critic, learner.critic_target, config.tau)
+    return losses | {"actor_loss": actor_loss.item(), "imitation_loss": imitation.item()}
+
+
+@torch.no_grad()
+def soft_update(net: torch.nn.Module, target_net: torch.nn.Module, tau: float) -> None:
+    torch._foreach_lerp_(list(target_net.parameters()), list(net.parameters()), tau)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -398,13 +433,19 @@ def update(
 class ActorPolicy:
     actor: Actor
     device: torch.device
+    residual: ResidualActions | None = None  # residual mode: the actor's output is added to its base's action
     name: str = "maddpg-actor"
 
     def reset(self, seed: int | None = None) -> None:
         """Deterministic and stateless."""
 
-    @torch.no_grad()
     def act(self, observation: Observation) -> np.ndarray:
+        output = self.output(observation)
+        return output if self.residual is None else self.residual(observation, output)
+
+    @torch.no_grad()
+    def output(self, observation: Observation) -> np.ndarray:
+        """The actor network's own output in [-1, 1] (the action, or the residual in residual mode)."""
         images = torch.as_tensor(observation.images, device=self.device)
         velocities = torch.as_tensor(observation.velocities, dtype=torch.float32, device=self.device)
         lead = images.shape[:-3]
@@ -473,6 +514,13 @@ def make_demonstrator(config: TrainConfig) -> ClassicalSearchTrackPolicy | None:
     return ClassicalSearchTrackPolicy.for_environment(config.sigma_n, config.env_config().physics)
 
 
+def actor_policy(config: TrainConfig, actor: Actor, device: torch.device) -> ActorPolicy:
+    """The actor as the policy it is trained to be: alone, or as a residual on its base controller."""
+    spec = config.residual_spec()
+    residual = None if spec is None else ResidualActions(spec, config.sigma_n, config.env_config().physics)
+    return ActorPolicy(actor, device, residual)
+
+
 def collect_step(
     config: TrainConfig,
     step: int,
@@ -483,14 +531,19 @@ def collect_step(
     demonstrator: ClassicalSearchTrackPolicy | None,
     rng: np.random.Generator,
 ) -> StepResult:
-    """One batched step of experience: store the observation, label it (guided mode), act, store the
+    """One batched step of experience: store the observation and its label (guided mode), act, store the
     actions and the reward that followed."""
-    row = buffer.add_observation(observation)
-    demo = demonstrator.act(observation).astype(np.float32) if demonstrator else None
+    demo = label(demonstrator, observation)
+    row = buffer.add_observation(observation, demo)
     actions = behaviour_actions(config, step, observation, actor, demo, rng)
     result = env.step(actions)
-    buffer.add_action(row, actions, result.reward, demo)
+    buffer.add_action(row, actions, result.reward)
     return result
+
+
+def label(demonstrator: ClassicalSearchTrackPolicy | None, observation: Observation) -> np.ndarray | None:
+    """The demonstrator's action for a state (guided and residual modes), None without one."""
+    return demonstrator.act(observation).astype(np.float32) if demonstrator else None
 
 
 def behaviour_actions(
@@ -502,14 +555,18 @@ def behaviour_actions(
     rng: np.random.Generator,
 ) -> np.ndarray:
     """The actions that collect experience. Warm-up: uniform, or the demonstrator's plus noise.
-    Then the actor's plus noise, except in the first `demo_envs` environments: the demonstrator's."""
+    Then the actor's plus noise (in residual mode composed on the label, already computed), except in the
+    first `demo_envs` environments: the demonstrator's."""
     shape = observation.positions.shape
     if step < config.warmup_steps:
         if demo is None:
             return rng.uniform(-1.0, 1.0, shape)
         actions = demo.copy()
     else:
-        actions = actor.act(observation)
+        if actor.residual is not None and demo is not None:
+            actions = compose(demo.astype(np.float64), actor.output(observation), actor.residual.spec.scale)
+        else:
+            actions = actor.act(observation)
         if demo is not None:
             actions[: config.demo_envs] = demo[: config.demo_envs]
     return np.clip(actions + rng.normal(0.0, noise_std(config, step), shape), -1, 1)
@@ -551,6 +608,7 @@ def train(
     bar = ProgressBar(config.total_steps, run.step, enabled=progress)
     started, steps_at_start = time.perf_counter(), run.step
     losses: dict[str, float] = {}
+    policy = actor_policy(config, learner.actor, device)
     try:
         end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
         while run.step < end:
@@ -558,9 +616,7 @@ def train(
             observation = observed(env.reset())
             episode = MetricsAccumulator()
             for _ in range(config.episode_length):
-                result = collect_step(
-                    config, run.step, env, buffer, observation, ActorPolicy(learner.actor, device), demonstrator, rng
-                )
+                result = collect_step(config, run.step, env, buffer, observation, policy, demonstrator, rng)
                 episode.add(result.outcome)
                 observation = observed(result.observation)
                 before, run.step = run.step, run.step + config.n_envs
@@ -572,10 +628,11 @@ def train(
                             k: torch.as_tensor(v, device=device)
                             for k, v in buffer.sample(config.batch_size, rng).items()
                         }
-                        losses = update(learner, batch, config, demo_weight(config, run.step))
+                        train_actor = run.updates >= config.critic_only_updates
+                        losses = update(learner, batch, config, demo_weight(config, run.step), train_actor)
                         run.updates += 1
                 bar.advance(run.step)
-            buffer.add_observation(observation)  # the final observation: a successor only
+            buffer.add_observation(observation, label(demonstrator, observation))  # a successor only
             run.episodes += config.n_envs
 
             record = {
@@ -589,9 +646,7 @@ def train(
                 **losses,
             }
             if run.step % config.eval_every < config.n_envs * config.episode_length or run.step >= config.total_steps:
-                evaluation = run_episodes(
-                    ActorPolicy(learner.actor, device), env_config, config.eval_episodes, seed=10_000 + config.seed
-                )
+                evaluation = run_episodes(policy, env_config, config.eval_episodes, seed=10_000 + config.seed)
                 record.update({f"eval_{k}": v for k, v in summarise(evaluation, config.episode_length).items()})
                 if record["eval_r_avg"] > run.best_eval_r_avg:
                     run.best_eval_r_avg = record["eval_r_avg"]

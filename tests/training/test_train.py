@@ -351,10 +351,10 @@ def test_the_bfloat16_update_learns_what_the_float32_update_learns_per_update():
     rng = np.random.default_rng(0)
     observation = env.reset()
     for _ in range(10):
-        row = buffer.add_observation(observation)
         actions = rng.uniform(-1, 1, (4, env.n_agents, 2))
+        row = buffer.add_observation(observation, np.clip(actions * 0.5, -1, 1))
         result = env.step(actions)
-        buffer.add_action(row, actions, result.reward, np.clip(actions * 0.5, -1, 1))
+        buffer.add_action(row, actions, result.reward)
         observation = result.observation
     buffer.add_observation(observation)
     batches = [{k: torch.as_tensor(v) for k, v in buffer.sample(config.batch_size, rng).items()} for _ in range(40)]

@@ -1,0 +1,142 @@
+"""Residual learning on the classical controller (policy/residual.py, docs/policy.md §5): an untrained residual
+is the classical controller exactly, in training and through the exported files; the critic-only updates leave
+the actor alone; a residual run exports a sidecar naming its base; mistakes are refused clearly."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
+from cfswarm.policy.checkpoint import CHECKPOINT_NAME
+from cfswarm.policy.env import BatchedTargetSearchEnv
+from cfswarm.policy.export import PolicyMetadata, export_actor, export_checkpoint
+from cfswarm.policy.residual import ResidualSpec, compose
+from cfswarm.policy.runtime import PolicyFileError, load_policy
+from cfswarm.policy.train import Learner, TrainConfig, actor_policy, train, update
+
+RESIDUAL = TrainConfig(
+    total_steps=2 * 4 * 10,
+    n_envs=4,
+    episode_length=10,
+    image_size=16,
+    buffer_size=400,
+    batch_size=16,
+    warmup_steps=40,
+    update_every=8,
+    eval_every=40,
+    eval_episodes=4,
+    checkpoint_every=40,
+    demonstrator="classical",
+    demo_weight_start=0.5,
+    demo_weight_end=0.5,
+    residual_scale=0.3,
+    critic_only_updates=2,
+)
+CPU = torch.device("cpu")
+
+
+def observation_after_a_step(config, seed=3):
+    env = BatchedTargetSearchEnv(config.env_config(), batch_size=4, seed=seed)
+    env.reset()
+    rng = np.random.default_rng(seed)
+    return env.step(rng.uniform(-1, 1, (4, env.n_agents, 2))).observation
+
+
+def test_compose_adds_the_scaled_residual_and_clips_on_numpy_and_torch():
+    base, residual = np.array([[0.9, -0.2], [-0.95, 0.0]]), np.array([[1.0, -1.0], [-0.5, 0.5]])
+    expected = np.array([[1.0, -0.5], [-1.0, 0.15]])
+    assert np.allclose(compose(base, residual, 0.3), expected)
+    assert torch.allclose(compose(torch.tensor(base), torch.tensor(residual), 0.3), torch.tensor(expected))
+
+
+def test_a_zero_residual_acts_exactly_as_the_classical_controller_in_training_and_exported(tmp_path):
+    torch.manual_seed(0)
+    learner = Learner.create(RESIDUAL, 3, CPU)
+    observation = observation_after_a_step(RESIDUAL)
+    physics = RESIDUAL.env_config().physics
+    classical = ClassicalSearchTrackPolicy.for_environment(RESIDUAL.sigma_n, physics).act(observation)
+    assert np.abs(classical).max() > 0.1  # the controller does something here
+    assert np.array_equal(actor_policy(RESIDUAL, learner.actor, CPU).act(observation), classical)
+    metadata = PolicyMetadata(RESIDUAL.env_config(), base=RESIDUAL.residual_spec())
+    files = export_actor(learner.actor, tmp_path / "residual", metadata)
+    for backend in ("torchscript", "onnx"):
+        assert np.array_equal(load_policy(files.metadata, backend=backend).act(observation), classical), backend
+    # the base is tuned to the running sensor, as the classical baseline is
+    tuned = ClassicalSearchTrackPolicy.for_environment(0.01, physics).act(observation)
+    assert np.array_equal(load_policy(files.metadata, sensor_sigma_n=0.01).act(observation), tuned)
+
+
+def test_critic_only_updates_leave_the_actor_and_its_target_alone():
+    torch.manual_seed(0)
+    learner = Learner.create(RESIDUAL, 3, CPU)
+    observation = observation_after_a_step(RESIDUAL)
+    labels = ClassicalSearchTrackPolicy.for_environment(RESIDUAL.sigma_n, RESIDUAL.env_config().physics).act(
+        observation
+    )
+    arrays = {
+        "images": observation.images,
+        "velocities": observation.velocities,
+        "actions": labels,
+        "rewards": np.ones(4),
+        "demo_actions": labels,
+        "next_images": observation.images,
+        "next_velocities": observation.velocities,
+        "next_demo_actions": labels,
+    }
+    batch = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
+    actor_before = [p.clone() for p in (*learner.actor.parameters(), *learner.actor_target.parameters())]
+    critic_before = [p.clone() for p in learner.critic.parameters()]
+    losses = update(learner, batch, RESIDUAL, imitation_weight=0.5, train_actor=False)
+    assert set(losses) == {"critic_loss", "q_mean"} and math.isfinite(losses["critic_loss"])
+    after = (*learner.actor.parameters(), *learner.actor_target.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, after))
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, learner.critic.parameters()))
+    update(learner, batch, RESIDUAL, imitation_weight=0.5)  # then the actor moves: its output layer first
+    assert any(not torch.equal(a, b) for a, b in zip(actor_before, learner.actor.parameters()))
+
+
+def test_a_residual_run_exports_a_policy_naming_its_base_that_stays_within_its_range(tmp_path):
+    run = train(RESIDUAL, tmp_path / "run", progress=False)
+    assert run.updates > RESIDUAL.critic_only_updates and math.isfinite(run.history[-1]["actor_loss"])
+    files = export_checkpoint(tmp_path / "run" / CHECKPOINT_NAME, tmp_path / "policy")
+    sidecar = json.loads(files.metadata.read_text())
+    assert sidecar["base"]["controller"] == "classical" and sidecar["base"]["scale"] == 0.3
+    policy = load_policy(files.metadata, expected=RESIDUAL.env_config().observation_spec)
+    assert "residual on classical" in policy.name
+    observation = observation_after_a_step(RESIDUAL, seed=4)
+    classical = ClassicalSearchTrackPolicy.for_environment(RESIDUAL.sigma_n, RESIDUAL.env_config().physics)
+    difference = np.abs(policy.act(observation) - classical.act(observation))
+    assert 0.0 < difference.max() <= 0.3 + 1e-6  # trained: no longer zero, never beyond the residual's range
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"demonstrator": "none", "demo_weight_start": 0.0, "demo_weight_end": 0.0}, "needs demonstrator"),
+        ({"residual_scale": 3.0}, r"must be a number in \(0, 2\]"),
+        ({"critic_only_updates": -1}, "must be >= 0"),
+    ],
+)
+def test_residual_configuration_mistakes_are_refused(changes, message):
+    with pytest.raises(ValueError, match=message):
+        replace(RESIDUAL, **changes)
+
+
+@pytest.mark.parametrize(
+    ("base", "message"),
+    [({"controller": "pid", "scale": 0.3}, "'base' is unusable"), (5, "'base' is int, not a table")],
+)
+def test_a_sidecar_with_a_bad_base_is_refused(tmp_path, base, message):
+    learner = Learner.create(RESIDUAL, 3, CPU)
+    files = export_actor(
+        learner.actor, tmp_path / "p", PolicyMetadata(RESIDUAL.env_config(), base=ResidualSpec("classical", 0.3))
+    )
+    data = json.loads(files.metadata.read_text())
+    data["base"] = base
+    files.metadata.write_text(json.dumps(data))
+    with pytest.raises(PolicyFileError, match=message):
+        load_policy(files.metadata)
