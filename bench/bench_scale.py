@@ -6,8 +6,8 @@ client, unmodified cflib links, the station, the recorder on. Per row:
 
 - per radio: transactions/s against the budget (mean and worst radio), the share of its time busy, stream
   packets dropped and late;
-- pose age at each Crazyflie: from the mocap frame's receipt at the station to the virtual Crazyflie applying
-  the pose to its estimator, p50 and p99, and the rate each Crazyflie receives (the lowest);
+- pose age at each Crazyflie: from the mocap frame's receipt at the station (the worker's stamp) to the virtual
+  Crazyflie applying the pose to its estimator, p50 and p99, and the rate each Crazyflie receives (the lowest);
 - policy steps run of those scheduled, start -> apply p50 / p99;
 - tick latency (frame receipt -> the tick's last setpoint handed to its link) p50 / p99;
 - CPU per process: the station process (station, cflib, virtual lab in one), the NatNet emulator and, with
@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from cfswarm.deploy.config import VehicleConfig, default_dry_run_config_path, load_config
+from cfswarm.deploy.pose_forwarding import BroadcastPoseForwarder, PoseForwarder
 from cfswarm.deploy.radio.factory import VehicleSwarm
-from cfswarm.deploy.station.loop import Station
 from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.streaming import SetpointKind
 from cfswarm.deploy.station.virtual_lab import VirtualLab
@@ -81,23 +81,27 @@ def scale_config(agents: int, radios: int, positions: str, mission_s: float, don
 
 
 class FrameClock:
-    """The receipt time of the newest frame the station's tick has tracked: the tick's tracker stage is wrapped
-    to note it, just before the pose forwarding that follows. `value` may be a multiprocessing.Value, so that a
-    virtual swarm in another process reads it (CLOCK_MONOTONIC is system-wide)."""
+    """The receipt time of the newest frame the pose forwarder has taken (off the tick, docs/radio-model.md §10):
+    each forwarder's `forward_frame` is wrapped to note it, just before it forwards the frame's poses. `value` may
+    be a multiprocessing.Value, so that a virtual swarm in another process reads it (CLOCK_MONOTONIC is
+    system-wide)."""
+
+    FORWARDERS = (PoseForwarder, BroadcastPoseForwarder)
 
     def __init__(self, value=None):
         self.value = value if value is not None else _Box()
-        self._restore = Station.track
+        self._restore = [kind.forward_frame for kind in self.FORWARDERS]
+        for kind, forward_frame in zip(self.FORWARDERS, self._restore):
 
-        def noting(station, inputs, _track=self._restore):
-            if inputs.frame is not None:
-                self.value.value = inputs.t_ns
-            return _track(station, inputs)
+            def noting(forwarder, frame, _forward_frame=forward_frame):
+                self.value.value = frame.t_ns
+                return _forward_frame(forwarder, frame)
 
-        Station.track = noting
+            kind.forward_frame = noting
 
     def close(self) -> None:
-        Station.track = self._restore
+        for kind, forward_frame in zip(self.FORWARDERS, self._restore):
+            kind.forward_frame = forward_frame
 
 
 class _Box:
@@ -196,7 +200,7 @@ def _serve_swarm(spec: dict, truth_block: str, frame_ns, conn) -> None:
 class ProcessLab:
     """The same lab with the virtual swarm in a child process (the NatNet emulator is one already): only the
     station, its cflib links and the recorder share the station's process. Addresses as VirtualLab gives them.
-    `pose_ages`: time each pose applied against the newest tracked frame (wraps Station.track while open; the
+    `pose_ages`: time each pose applied against the newest forwarded frame (wraps forward_frame while open; the
     swarm test flies without it). The queries may come from the station's threads: one at a time on the pipe."""
 
     def __init__(self, cfg, pose_ages: bool = True):

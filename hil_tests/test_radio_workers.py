@@ -58,15 +58,18 @@ def test_a_dry_run_with_per_radio_workers_lands_everyone_and_replays_bit_exact(t
                 assert all(w.process.pid != os.getpid() and w.process.is_alive() for w in workers)
                 summary = fly(lab.cfg, swarm, source, "test", path, show_view=False, radio_stats=lab.swarm.radio_stats)
                 flying = [cf.is_flying for cf in lab.swarm.crazyflies]
-            for worker in workers:  # closed with the swarm: gone within the close's own kill deadline
-                worker.process.join(10.0)
-            assert not any(w.process.is_alive() for w in workers)
+            assert not any(w.process.is_alive() for w in workers)  # closed with the swarm, reaped by its close
         finally:
             source.close()
     assert summary.ok, [str(e) for e in summary.events][-20:]
     assert flying == [False] * len(cfg.vehicles)
     with FlightLog.open(path) as log:
         assert sum(1 for _ in log.messages(["/radio/stats"])) > 0
+        forwarded = [m.data.message for m in log.messages(["/events"]) if m.data.name == "poses"]
+    # what went to the Crazyflies off the tick (docs/radio-model.md §10): every frame's pose, to each of them
+    assert len(forwarded) == 1 and forwarded[0].startswith("poses forwarded from "), forwarded
+    frames = int(forwarded[0].split()[3])
+    assert frames > 100 and all(f"{v.name} {frames}" in forwarded[0] for v in cfg.vehicles), forwarded
     report = replay(path)
     assert report.identical, (report.divergence, report.compared)
 
@@ -156,3 +159,28 @@ def test_the_workers_key_round_trips_through_a_flight_log_and_a_wrong_value_name
     assert parse_config({k: v for k, v in document.items() if k != "radio"}).radio.workers == "in-process"
     with pytest.raises(ConfigError, match="workers.*per-radio"):
         parse_config({**document, "radio": {**document["radio"], "workers": "per-channel"}})
+
+
+def test_held_casts_go_as_one_message_per_worker_and_a_closed_worker_is_reaped_when_close_all_returns():
+    from cfswarm.deploy.radio.cflib_link import CflibLinkConfig
+    from cfswarm.deploy.radio.radio_worker import WorkerSpec, held_casts
+
+    config = CflibLinkConfig(toc_cache_dir=None)
+    worker = RadioWorker(
+        WorkerSpec("radio://0", ("udp://127.0.0.1:9", "udp://127.0.0.1:10"), ("cf1", "cf2"), (config, config))
+    )
+    try:
+        sent, send = [], worker._conn.send  # noqa: SLF001 - what goes down the pipe is what is tested
+        worker._conn.send = lambda message: (sent.append(message), send(message))  # noqa: SLF001
+        with held_casts(worker.links) as unsent:
+            for link in worker.links:
+                link.keep_alive()
+            assert sent == []  # held until the block ends
+        assert unsent == [] and sent == [("casts", [(0, "keep_alive", ()), (1, "keep_alive", ())])]
+        worker.links[0].keep_alive()  # outside a block: at once, one message
+        assert sent[-1] == ("cast", 0, "keep_alive", ())
+    finally:
+        worker.close_all()
+    # reaped by close_all itself, on one thread: no other thread's waitpid can make it read alive afterwards
+    assert worker.process.exitcode is not None and not worker.process.is_alive()
+    assert not worker._receiver.is_alive()  # noqa: SLF001
