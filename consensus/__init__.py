@@ -13,6 +13,7 @@ Public API (arrays may carry any leading batch dims "..."; N agents, E basis fun
   gp:       GPConfig(noise_var=0.01, var_mode="paper"|"model")
             GPSums(matrix (..., E, E), vector (..., E), samples (...,)); GPSums.zeros(shape, E)
             accumulate(sums, features (..., K, E), y (..., K), mask=None); mix(W (..., N, N), matrix, vector)
+            merge_states(matrix (B, E, E), vector (B, E), W (B, S), sources=None)   (flight nodes: batch-exact)
             posterior(basis, matrix, vector, team_size, noise_var) -> Posterior
             predict_points(basis, post, points, var_mode) -> mean, std
             GridProjector(basis, grid).maps(post, var_mode) -> mean, std (..., H, W);
@@ -33,7 +34,7 @@ Public API (arrays may carry any leading batch dims "..."; N agents, E basis fun
               .step(dt), .positions;  motions: StaticTargets(), ConstantVelocity(velocities (..., M, 2)),
               Waypoints(waypoints (..., M, P, 2), speed=0.05)
   node:     GPNode(agent_id, roster, basis=None, config=GPConfig(), team_size=None)   (ground station)
-            .fuse(x (K, 2) | (2,), y (K,) | float);  .to_message(t_ns) -> GPStateMessage
+            .fuse(x (K, 2) | (2,), y (K,) | float);  .fuse_features(Phi (K, E), y (K,));  .to_message(t_ns)
             .merge(messages [GPStateMessage | bytes], weights {neighbour_id: W_ij}, min_t_ns=None)
               -> merged count;  .publish(transport, t_ns);  .receive_and_merge(transport, weights, min_t_ns=None)
             .maps(grid) -> mean, std (H, W);  .predict(points (P, 2));  .rejected Counter;  .team_size
@@ -54,7 +55,18 @@ from .basis import KLBasis, SEKernel, kl_basis
 from .evaluation import map_rmse, matched_distances, peak_locations
 from .exact import ExactGP
 from .field import ConstantVelocity, GaussianIntensity, SignalField, StaticTargets, TargetMotion, Waypoints
-from .gp import GPConfig, GPSums, GridProjector, Posterior, accumulate, grid_projector, mix, posterior, predict_points
+from .gp import (
+    GPConfig,
+    GPSums,
+    GridProjector,
+    Posterior,
+    accumulate,
+    grid_projector,
+    merge_states,
+    mix,
+    posterior,
+    predict_points,
+)
 from .graph import comm_graph, consensus_weights, max_degree_weights, metropolis_weights
 from .grid import MapGrid
 from .message import REJECT_REASONS, GPStateMessage, MessageError
@@ -97,6 +109,7 @@ __all__ = [
     "peak_locations",
     "max_degree_weights",
     "metropolis_weights",
+    "merge_states",
     "mix",
     "posterior",
     "predict_points",

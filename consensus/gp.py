@@ -92,15 +92,66 @@ def accumulate(sums: GPSums, features: np.ndarray, y: np.ndarray, mask: np.ndarr
 
 
 def mix(weights: np.ndarray, matrix: np.ndarray, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One consensus round: out_i = sum_j W_ij state_j.
+    """One consensus round of the training team: out_i = sum_j W_ij state_j.
 
     weights (..., N_out, N_in), matrix (..., N_in, E, E), vector (..., N_in, E) -> the mixed states
-    (..., N_out, E, E) and (..., N_out, E). A node merging K neighbours passes a (1, K + 1) row.
+    (..., N_out, E, E) and (..., N_out, E). One BLAS product for every environment: fast, but its rounding
+    depends on the shapes; flight nodes merge with merge_states instead, whose bits do not.
     """
     *lead, n_in, dim, _ = matrix.shape
     flat = matrix.reshape(*lead, n_in, dim * dim)
     mixed = weights @ flat
     return mixed.reshape(mixed.shape[:-1] + (dim, dim)), weights @ vector
+
+
+@functools.lru_cache(maxsize=8)
+def _upper_triangle(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    rows, cols = np.triu_indices(dim)
+    rows.flags.writeable = False
+    cols.flags.writeable = False
+    return rows, cols
+
+
+def merge_states(
+    matrix: np.ndarray,
+    vector: np.ndarray,
+    weights: np.ndarray,
+    sources: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One consensus round of B flight nodes: state_b <- (1 - sum_s W_bs) state_b + sum_s W_bs source_s.
+
+    matrix (B, E, E), vector (B, E): the receivers' states; sources (matrix (S, E, E), vector (S, E)): the states
+    they heard, in ascending sender order (default: the receivers' own, a whole team's round); weights (B, S):
+    W_bs, 0 where b did not hear s (and on the diagonal of a whole team's round).
+
+    A receiver's result is the same bits whatever the other receivers and whichever zero-weight sources pad its
+    row, so an agent's node (B = 1, its accepted neighbours) computes what the station's batch of every agent
+    computes when it replays the flight (docs/distribution.md §4). Hence no BLAS product, whose summation order
+    depends on the shapes: the sums run source by source in a fixed order, elementwise. The self term gets
+    + 0.0, which turns a -0.0 into +0.0 and changes nothing else; no partial sum can then be -0.0 (round to
+    nearest), and adding a zero-weight source's term, +-0.0 for a finite source, leaves every bit as it was. The
+    self weight adds up the same way.
+    Only the upper triangle (and the vector) is mixed and mirrored back: the states are symmetric, and their
+    upper triangle is what the wire and the log carry.
+    """
+    dim = matrix.shape[-1]
+    rows, cols = _upper_triangle(dim)
+    own = np.concatenate([matrix[:, rows, cols], vector], axis=-1)  # (B, E(E+1)/2 + E)
+    heard = own if sources is None else np.concatenate([sources[0][:, rows, cols], sources[1]], axis=-1)
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != (len(own), len(heard)):
+        raise ValueError(f"merge weights must have shape ({len(own)}, {len(heard)}), got {weights.shape}")
+    used = np.flatnonzero(np.any(weights != 0.0, axis=0))  # a source no receiver heard adds nothing to anyone
+    total = np.zeros(len(own))
+    for s in used:
+        total += weights[:, s]
+    merged = (1.0 - total)[:, None] * own + 0.0
+    for s in used:
+        merged += weights[:, s, None] * heard[s]
+    out = np.empty(matrix.shape)
+    out[:, rows, cols] = merged[:, : len(rows)]
+    out[:, cols, rows] = merged[:, : len(rows)]
+    return out, np.ascontiguousarray(merged[:, len(rows) :])
 
 
 def _solve_lower_diagonal(lower: np.ndarray, diagonal: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import numpy as np
 
 from .basis import KLBasis, kl_basis
-from .gp import GPConfig, GPSums, Posterior, accumulate, grid_projector, mix, posterior, predict_points
+from .gp import GPConfig, GPSums, Posterior, accumulate, grid_projector, merge_states, posterior, predict_points
 from .grid import MapGrid
 from .message import GPStateMessage, MessageError
 from .transport import Transport
@@ -53,9 +53,13 @@ class GPNode:
         values = np.atleast_1d(np.asarray(y, dtype=np.float64))
         if points.shape != (values.shape[0], 2):
             raise ValueError(f"fuse needs x of shape (K, 2) and y of shape (K,), got {points.shape} and {values.shape}")
-        if not (np.all(np.isfinite(points)) and np.all(np.isfinite(values))):
+        self.fuse_features(self.basis.features(points), values)
+
+    def fuse_features(self, features: np.ndarray, values: np.ndarray) -> None:
+        """Fuse own measurements with precomputed Phi(x) (K, E) and y (K,)."""
+        if not (np.all(np.isfinite(features)) and np.all(np.isfinite(values))):
             raise ValueError(f"node {self.agent_id}: refusing to fuse a NaN or inf measurement")
-        accumulate(self.sums, self.basis.features(points), values)
+        accumulate(self.sums, features, values)
 
     def to_message(self, t_ns: int) -> GPStateMessage:
         return GPStateMessage.from_state(
@@ -72,7 +76,8 @@ class GPNode:
     def merge(
         self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float], min_t_ns: int | None = None
     ) -> int:
-        """One consensus round: state <- W_ii state + sum_j W_ij state_j over the accepted messages.
+        """One consensus round: state <- W_ii state + sum_j W_ij state_j over the accepted messages, in ascending
+        sender order (gp.merge_states, which the station's consensus stage runs for all its agents at once).
 
         weights maps neighbour id -> W_ij (this node's row of a doubly-stochastic W, W_ii implied as
         1 - sum). Messages stamped before min_t_ns are refused as stale: merging a state a neighbour
@@ -87,12 +92,15 @@ class GPNode:
             )
         accepted = self._accept(messages, weights, min_t_ns)
         self.missing += len(set(weights) - set(accepted))
-        if not accepted:
-            return 0
-        row = np.array([[1.0 - sum(weights[s] for s in accepted)] + [weights[s] for s in accepted]])
-        matrices = np.stack([self.sums.matrix] + [m.matrix() for m in accepted.values()])
-        vectors = np.stack([self.sums.vector] + [np.asarray(m.vector) for m in accepted.values()])
-        matrix, vector = mix(row, matrices, vectors)
+        senders = sorted(accepted)  # merge_states' order, whatever order the messages came in
+        dim = self.basis.dim
+        sources = (
+            np.array([accepted[s].matrix() for s in senders]).reshape(-1, dim, dim),
+            np.array([accepted[s].vector for s in senders]).reshape(-1, dim),
+        )
+        matrix, vector = merge_states(
+            self.sums.matrix[None], self.sums.vector[None], np.array([[weights[s] for s in senders]]), sources
+        )
         self.sums.matrix, self.sums.vector = matrix[0], vector[0]
         return len(accepted)
 

@@ -119,7 +119,7 @@ class PolicyPipeline:
         each round of a step, when this pipeline replays a distributed flight."""
         for agent in self.fresh.get(inputs.step, ()):
             self.consensus.restart(agent)
-        beliefs = self.consensus.step(readings, graph, inputs.t_ns, self.heard.get(inputs.step))
+        beliefs = self.consensus.step(readings, graph, self.heard.get(inputs.step))
         missing = list(self.missing.get(inputs.step, ()))
         if missing:
             beliefs = blank_agents(beliefs, missing)

@@ -8,6 +8,7 @@ from cfswarm.consensus import (
     accumulate,
     grid_projector,
     kl_basis,
+    merge_states,
     mix,
     posterior,
     predict_points,
@@ -68,6 +69,40 @@ def test_mix_with_doubly_stochastic_weights_keeps_the_sum(rng):
     np.testing.assert_allclose(matrix.sum(0), sums.matrix.sum(0), rtol=1e-13)
     np.testing.assert_allclose(matrix, np.broadcast_to(sums.matrix.mean(0), matrix.shape), rtol=1e-13)
     np.testing.assert_allclose(vector.sum(0), sums.vector.sum(0), rtol=1e-13, atol=1e-14)
+
+
+def test_merge_states_is_the_same_bits_for_one_receiver_as_in_any_batch(rng):
+    """An agent's node merges its accepted neighbours alone (B = 1, no padding); the station merges every agent
+    at once with zero weights for the states it did not hear: the bits must agree (docs/distribution.md §4)."""
+    n = 9
+    states = _random_sums(rng, (n,), 6)
+    # entry (0, 5) is -0.0 in every state but agent 0's (+0.0): an agent that does not hear agent 0 sums only
+    # -0.0 terms there alone, and a zero-weight +0.0 term from agent 0 in the batch
+    states.matrix[1:, 0, 5] = states.matrix[1:, 5, 0] = -0.0
+    links = np.triu(rng.random((n, n)) < 0.6, k=1)
+    links = links | links.T
+    links[0, 1:4] = links[1:4, 0] = False
+    weights = np.where(links, rng.uniform(0.01, 1.0 / n, (n, n)), 0.0)
+    batch_matrix, batch_vector = merge_states(states.matrix, states.vector, weights)
+    for b in range(n):
+        heard = np.flatnonzero(links[b])
+        alone = merge_states(
+            states.matrix[b : b + 1],
+            states.vector[b : b + 1],
+            weights[b : b + 1, heard],
+            (states.matrix[heard], states.vector[heard]),
+        )
+        assert alone[0][0].tobytes() == batch_matrix[b].tobytes()
+        assert alone[1][0].tobytes() == batch_vector[b].tobytes()
+        self_weight = 1.0 - weights[b].sum()
+        expected = self_weight * states.matrix[b] + np.tensordot(weights[b, heard], states.matrix[heard], axes=1)
+        np.testing.assert_allclose(batch_matrix[b], expected, rtol=1e-12, atol=1e-14)
+    assert np.array_equal(batch_matrix, np.swapaxes(batch_matrix, -1, -2))
+    isolated = np.flatnonzero(~links.any(axis=1))
+    assert batch_matrix[isolated].tobytes() == (states.matrix[isolated] + 0.0).tobytes()
+    # a receiver in a batch of 3 computes what it computes in the batch of 9
+    three = merge_states(states.matrix[:3], states.vector[:3], weights[:3], (states.matrix, states.vector))
+    assert three[0].tobytes() == batch_matrix[:3].tobytes() and three[1].tobytes() == batch_vector[:3].tobytes()
 
 
 def test_accumulate_honours_the_mask(rng):

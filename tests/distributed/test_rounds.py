@@ -75,12 +75,12 @@ def test_a_slow_neighbour_is_excluded_and_the_in_process_stage_reproduces_the_ro
     for step in range(3):
         graph = build_graph(readings(step).positions, np.ones(N, dtype=bool), GP)
         of_step = {(round_index, agent): senders for (s, round_index, agent), senders in heard.items() if s == step}
-        beliefs = in_process.step(readings(step), graph, step, heard=of_step)
+        beliefs = in_process.step(readings(step), graph, heard=of_step)
         np.testing.assert_array_equal(beliefs.matrices, states[step])
     # and the exclusions mattered: without them the in-process states differ
     plain = ConsensusNodes(N, GP, MapGrid(8, 8))
     for step in range(2):
-        beliefs = plain.step(readings(step), build_graph(readings(step).positions, np.ones(N, dtype=bool), GP), step)
+        beliefs = plain.step(readings(step), build_graph(readings(step).positions, np.ones(N, dtype=bool), GP))
     assert not np.array_equal(beliefs.matrices, states[1])
 
 
@@ -115,6 +115,6 @@ def test_a_partition_is_survived_within_the_deadline_and_replays(flight):
     assert excluded == {(0, 0): (2,), (0, 1): (2,), (0, 2): (0, 1), (1, 0): (2,), (1, 1): (2,), (1, 2): (0, 1)}
     heard = {(r.round_index, r.agent): r.heard for r in records}
     beliefs = ConsensusNodes(N, GP, MapGrid(8, 8)).step(
-        readings(0), build_graph(readings(0).positions, np.ones(N, dtype=bool), GP), 0, heard=heard
+        readings(0), build_graph(readings(0).positions, np.ones(N, dtype=bool), GP), heard=heard
     )
     np.testing.assert_array_equal(beliefs.matrices, np.stack([node.sums.matrix for node in nodes]))
