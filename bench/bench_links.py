@@ -1,6 +1,6 @@
 """Link libraries side by side: cflib (the default backend) against Bitcraze's cflib2 and Skybrush's aiocflib.
 
-For each library, in the same run (docs/decisions/010-cflib-stays-the-only-link.md):
+For each library, in the same run (why: docs/decisions/010-cflib-stays-the-only-link.md §3):
 1. transport: can it open `udp://` to a virtual Crazyflie (`cfswarm virtual-swarm`)? The library's own
    connect call is tried and its answer printed.
 2. over a live link, where it can (only cflib can, see 1), for 1/10/30 links in this one process: connect
@@ -42,14 +42,26 @@ SETPOINT_PERIOD_S = 0.02  # 50 Hz
 CONNECT_PROBE_S = 5.0
 
 
-def log_data_datagram(block_id: int = 1) -> bytes:
+def sample_values(variables) -> dict[str, float]:
+    """What every decoder must deliver for the datagram below: variable i has the value i."""
+    return {name: float(i) for i, name in enumerate(variables)}
+
+
+def log_data_datagram(variables, block_id: int) -> bytes:
     """One log data packet as the virtual Crazyflie sends it over UDP: header, block id, 24-bit ms
-    timestamp, six little-endian floats (docs/crtp.md §2)."""
-    return bytes((LOG_DATA_HEADER, block_id)) + (123456).to_bytes(3, "little") + struct.pack("<6f", *range(6))
+    timestamp, the values as little-endian floats (docs/crtp.md §2)."""
+    values = sample_values(variables).values()
+    return (
+        bytes((LOG_DATA_HEADER, block_id)) + (123456).to_bytes(3, "little") + struct.pack(f"<{len(values)}f", *values)
+    )
 
 
-def decode_cost_us(decode_one, packets: int = DECODE_PACKETS, repeats: int = DECODE_REPEATS) -> float:
-    """Median over `repeats` of the CPU microseconds per call of `decode_one()`."""
+def decode_cost_us(decode_one, variables, packets: int = DECODE_PACKETS, repeats: int = DECODE_REPEATS) -> float:
+    """Median over `repeats` of the CPU microseconds per call of `decode_one()`, once it is seen to deliver
+    the datagram's values (a decoder that silently dropped the packet would time nothing)."""
+    decoded = decode_one()
+    if decoded != sample_values(variables):
+        raise RuntimeError(f"the decoder delivered {decoded!r}, not {sample_values(variables)!r}")
     runs = []
     for _ in range(repeats):
         began = time.process_time()
@@ -75,13 +87,15 @@ def cflib_decoder(variables):
     for name in variables:
         config.add_variable(name, "float")
     config.id = 1
-    config.data_received_cb.add_callback(lambda timestamp, data, conf: None)
+    delivered: list[dict] = [{}]
+    config.data_received_cb.add_callback(lambda timestamp, data, conf: delivered.__setitem__(0, data))
     cf.log.log_blocks.append(config)
-    datagram = log_data_datagram(config.id)
+    datagram = log_data_datagram(variables, config.id)
 
-    def decode_one():
+    def decode_one() -> dict:
         data = struct.unpack("B" * len(datagram), datagram)
         cf.log._new_packet_cb(CRTPPacket(header=data[0], data=data[1:]))
+        return delivered[0]
 
     return decode_one
 
@@ -104,12 +118,13 @@ def aiocflib_decoder(variables):
     # As LogBlock.submit compiles it once the Crazyflie accepted the block (crazyflie/log.py, submit).
     block._struct = struct.Struct("<" + "".join(item.fetch_as.struct.format[1:] for item in block.items))
     block.id = 1
-    datagram = log_data_datagram(block.id)
+    datagram = log_data_datagram(variables, block.id)
 
-    def decode_one():
+    def decode_one() -> dict | None:
         packet = CRTPPacket.from_bytes(datagram)
         if packet.channel == 2 and len(packet.data) >= 4:
-            LogMessage.from_bytes(packet.data, block=block).to_dict()
+            return LogMessage.from_bytes(packet.data, block=block).to_dict()
+        return None
 
     return decode_one
 
@@ -120,15 +135,18 @@ def asyncio_handoff_us(variables, samples: int = DECODE_PACKETS, repeats: int = 
     call_soon_threadsafe (how pyo3-async-runtimes completes a future), the loop's wake-up and the
     coroutine's resumption. A floor: the tokio task per call and the foreign thread's GIL hand-off are
     left out, and so is the Rust decode (off the GIL)."""
-    values = tuple(float(i) for i in range(len(variables)))
+    expected = sample_values(variables)
+    names, values = tuple(expected), tuple(expected.values())
 
     async def handoffs() -> float:
         loop = asyncio.get_running_loop()
         began = time.process_time()
         for _ in range(samples):
             future = loop.create_future()
-            loop.call_soon_threadsafe(future.set_result, dict(zip(variables, values)))
-            await future
+            loop.call_soon_threadsafe(future.set_result, dict(zip(names, values)))
+            sample = await future
+        if sample != expected:
+            raise RuntimeError(f"the hand-off delivered {sample!r}, not {expected!r}")
         return (time.process_time() - began) / samples * 1e6
 
     return statistics.median(asyncio.run(handoffs()) for _ in range(repeats))
@@ -161,13 +179,16 @@ def probe_udp(library: str, uri: str) -> str:
     return "connected"
 
 
-def library_report(library: str, uri: str, variables) -> dict:
-    """Everything measurable about one alternative library, in the interpreter it is installed in."""
+def library_report(library: str, uri: str, variables) -> dict | str:
+    """Everything measurable about one alternative library, or why it was skipped."""
     from importlib.metadata import version
+    from importlib.util import find_spec
 
+    if find_spec(library) is None:
+        return f"not installed in {sys.executable}; skipped"
     report = {"version": version(library), "udp": probe_udp(library, uri)}
     if library == "aiocflib":
-        report["decode_us"] = decode_cost_us(aiocflib_decoder(variables))
+        report["decode_us"] = decode_cost_us(aiocflib_decoder(variables), variables)
     else:
         report["handoff_us"] = asyncio_handoff_us(variables)
     return report
@@ -180,21 +201,21 @@ def alt_reports(alt_python: str | None, uri: str, variables) -> dict[str, dict |
 
     reports: dict[str, dict | str] = {}
     for library in ALT_LIBRARIES:
-        if find_spec(library) is not None:
+        if find_spec(library) is not None or alt_python is None:
             reports[library] = library_report(library, uri, variables)
-            continue
-        if alt_python is None:
-            reports[library] = "not installed here; skipped (pass --alt-python PYTHON of an environment that has it)"
+            if alt_python is None and isinstance(reports[library], str):
+                reports[library] += " (pass --alt-python PYTHON of an environment that has it)"
             continue
         command = [alt_python, __file__, "--child", library, uri, *variables]
         done = subprocess.run(command, capture_output=True, text=True, timeout=120)
-        first_error = (done.stderr.strip().splitlines() or ["nothing on stderr"])[0]
+        errors = done.stderr.strip().splitlines() or ["nothing on stderr"]
         if not done.stdout.strip():
-            reports[library] = f"not measured: {alt_python} could not run it (exit {done.returncode}: {first_error})"
+            reports[library] = f"not measured: {alt_python} failed (exit {done.returncode}: {errors[-1]})"
             continue
         reports[library] = json.loads(done.stdout)
-        if done.returncode != 0:  # cflib2 0.1.0 sometimes aborts at interpreter exit, after its report
-            reports[library]["exit"] = f"the process exited {done.returncode} after reporting: {first_error}"
+        if done.returncode != 0 and isinstance(reports[library], dict):
+            # cflib2 0.1.0 can abort at exit after its report: docs/decisions/010-cflib-stays-the-only-link.md §2.1
+            reports[library]["exit"] = f"the process exited {done.returncode} after reporting: {errors[0]}"
     return reports
 
 
@@ -355,7 +376,7 @@ def main() -> int:
         reports = alt_reports(args.alt_python, uri, POSE_VARIABLES)
     finally:
         one.close()
-    cflib_decode_us = decode_cost_us(cflib_decoder(POSE_VARIABLES))
+    cflib_decode_us = decode_cost_us(cflib_decoder(POSE_VARIABLES), POSE_VARIABLES)
 
     from importlib.metadata import version
 
