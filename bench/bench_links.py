@@ -380,8 +380,9 @@ def main() -> int:
 
     from importlib.metadata import version
 
-    print(f"cflib {version('cflib')} (baseline): udp:// yes (its UDP driver)")
-    print(f"  decode of one log data packet (6 floats), in-process: {cflib_decode_us:.1f} us")
+    floats = f"{len(POSE_VARIABLES)} floats"
+    print(f"cflib {version('cflib')} (baseline): udp:// through its UDP driver (the live links below)")
+    print(f"  decode of one log data packet ({floats}), in-process: {cflib_decode_us:.1f} us")
     for library, report in reports.items():
         if isinstance(report, str):
             print(f"{library}: {report}")
@@ -389,7 +390,7 @@ def main() -> int:
         print(f"{library} {report['version']}: udp:// {report['udp']}")
         if "decode_us" in report:
             print(
-                f"  decode of one log data packet (6 floats), in-process: {report['decode_us']:.1f} us "
+                f"  decode of one log data packet ({floats}), in-process: {report['decode_us']:.1f} us "
                 f"({report['decode_us'] / cflib_decode_us:.2f}x cflib's)"
             )
         else:
