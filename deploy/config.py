@@ -205,8 +205,9 @@ class RadioConfig:
     # within what a Crazyflie's own uplink acknowledges at a 20 Hz setpoint rate (docs/radio-model.md §7).
     telemetry_hz: float = 10.0
     broadcast: dict[str, str] = field(default_factory=dict)  # udp radio name -> its udp:// broadcast address
-    # "per-radio": each dongle's cflib links in a worker process of their own (docs/radio-model.md §9)
-    workers: str = "in-process"
+    # "per-radio": each dongle's cflib links in a worker process of their own (docs/radio-model.md §9), the default
+    # since they measured better at every swarm size tried; "in-process": all links in the station's process
+    workers: str = "per-radio"
 
 
 DISTRIBUTION_MODES = ("in-process", "zenoh")
@@ -749,7 +750,7 @@ def _radio(t: _Table) -> RadioConfig | None:
         max_load=t.number("max_load", default=0.8, low=0.0, high=1.0, low_open=True),
         mocap_rate_hz=t.number("mocap_rate_hz", default=100.0, low=1.0, high=1000.0),
         telemetry_hz=t.number("telemetry_hz", default=10.0, low=1.0, high=100.0),
-        workers=t.string("workers", default="in-process", choices=RADIO_WORKER_MODES),
+        workers=t.string("workers", default=RadioConfig.workers, choices=RADIO_WORKER_MODES),
     )
     broadcast = t.raw("broadcast", {})
     t.done()

@@ -156,7 +156,7 @@ def test_the_workers_key_round_trips_through_a_flight_log_and_a_wrong_value_name
     cfg = two_radio_config()
     document = config_to_dict(cfg)
     assert parse_config(document).radio.workers == "per-radio"
-    assert parse_config({k: v for k, v in document.items() if k != "radio"}).radio.workers == "in-process"
+    assert parse_config({k: v for k, v in document.items() if k != "radio"}).radio.workers == "per-radio"
     with pytest.raises(ConfigError, match="workers.*per-radio"):
         parse_config({**document, "radio": {**document["radio"], "workers": "per-channel"}})
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Sequence
 
-from cfswarm.deploy.config import VehicleConfig
+from cfswarm.deploy.config import RadioConfig, VehicleConfig
 from cfswarm.deploy.radio.base import LinkError, SwarmLinks, VehicleLink
 
 
@@ -131,11 +131,12 @@ class VehicleSwarm:
         toc_cache_dir=None,
         estop_watchdog: bool = False,
         telemetry_hz: float | None = None,
-        workers: str = "in-process",
+        workers: str = RadioConfig.workers,
     ):
         """`estop_watchdog`: arm the Crazyflies' e-stop watchdog (safety.estop_watchdog, docs/lab-path.md §3).
         `telemetry_hz`: the Crazyflies' pose log rate ([radio] telemetry_hz); None: the link's default.
-        `workers`: [radio] workers, "per-radio" runs each dongle's links in a process of its own (docs/radio-model.md §9)."""
+        `workers`: [radio] workers, "per-radio" (its default) runs each dongle's links in a process of their own,
+        "in-process" all in this one (docs/radio-model.md §9)."""
         self.groups: list[SwarmLinks] = []
         by_name: dict[str, VehicleLink] = {}
         for backend, build in _GROUPS.items():

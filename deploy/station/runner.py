@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 from cfswarm.deploy.config import FlightConfig, config_to_dict
 from cfswarm.deploy.pose_forwarding import make_pose_forwarder
 from cfswarm.deploy.radio.base import LinkError
+from cfswarm.deploy.radio.radio_worker import held_casts
 from cfswarm.deploy.recording.live import (
     LIVE_SOURCE,
     SERVICE_NAMES,
@@ -257,13 +258,14 @@ def preflight(cfg: FlightConfig, swarm, mocap, timeout_s: float = PREFLIGHT_TIME
         now = time.monotonic_ns()
         if frame is not None:
             tracker.update(frame)
-            for link, vehicle in zip(links, cfg.vehicles):
-                track = tracker.track(vehicle.name, now)
-                if track.tracked:
-                    try:
-                        link.send_pose(track.position, track.quaternion if vehicle.send_orientation else None)
-                    except LinkError:
-                        pass  # reported by the "connected" check
+            with held_casts(links):  # one message per radio worker (docs/radio-model.md §9)
+                for link, vehicle in zip(links, cfg.vehicles):
+                    track = tracker.track(vehicle.name, now)
+                    if track.tracked:
+                        try:
+                            link.send_pose(track.position, track.quaternion if vehicle.send_orientation else None)
+                        except LinkError:
+                            pass  # reported by the "connected" check
         if resetting.is_alive() and time.monotonic() <= deadline:
             continue
         report = preflight_checks(cfg, links, tracker.tracks(now), now, reset_errors, prior, identities)
