@@ -12,7 +12,9 @@ Reported per N: p50/p99 round latency (distributed, in-process, their ratio), GP
 delivered per second, GP bytes delivered per second, CPU per agent process (share of one core, mean and max)
 and of the driver, rounds with an exclusion. The graph is the policy's: d_comm 2.0 on [-1, 1]^2, max-degree
 weights. The machine is shared: note `uptime` with the figures and compare the ratio to in-process.
-Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh]
+`--against REV` runs REV's version of this bench on REV's code and this one on the working tree, alternating
+`--repeats` times in fresh processes, and prints the medians side by side (docs/distribution.md §7).
+Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh] [--against REV --repeats 2]
 """
 
 from __future__ import annotations
@@ -20,10 +22,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import secrets
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -128,6 +132,56 @@ def agent_main(index: int, n: int, prefix: str, key_file: Path, hub: str, mesh: 
             bus.put("action", trigger.step, 0, json.dumps({"excluded": sum(len(r.excluded) for r in records)}).encode())
 
 
+# -- against an earlier commit ---------------------------------------------------------------------------------
+_ROW = re.compile(r"N=\s*(\d+) .*round p50\s+([\d.]+) ms p99\s+([\d.]+) ms \| in-process p50\s+([\d.]+) ms")
+
+
+def compare(args: argparse.Namespace) -> None:
+    """This bench on the working tree and REV's bench on REV's code (bench_policy_step.export_tree), alternating
+    in fresh processes, so both sides see the same machine; prints each run's rows and the medians side by side."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_policy_step import REPO, export_tree
+
+    rows: dict[str, dict[int, list[tuple[float, float, float]]]] = {args.against: {}, "working tree": {}}
+    with tempfile.TemporaryDirectory() as folder:
+        export_tree(args.against, Path(folder))
+        old_script = Path(folder) / "bench_distributed.py"
+        old_script.write_bytes(
+            subprocess.run(
+                ["git", "-C", str(REPO), "show", f"{args.against}:bench/bench_distributed.py"],
+                check=True,
+                capture_output=True,
+            ).stdout
+        )
+        common = ["--agents", *map(str, args.agents), "--rounds", str(args.rounds), "--warmup", str(args.warmup)]
+        common += ["--mesh"] if args.mesh else []
+        for repeat in range(args.repeats):
+            for side in sorted(rows, reverse=repeat % 2 == 1):  # each side goes first every other time
+                old = side == args.against
+                env = {**os.environ, **({"PYTHONPATH": str(Path(folder) / "pkg")} if old else {})}
+                script = old_script if old else Path(__file__).resolve()
+                done = subprocess.run([sys.executable, str(script), *common], capture_output=True, text=True, env=env)
+                for line in done.stdout.splitlines():
+                    print(f"[{side}] {line}")
+                    match = _ROW.search(line)
+                    if match:
+                        n, p50, p99, local = match.groups()
+                        rows[side].setdefault(int(n), []).append((float(p50), float(p99), float(local)))
+                if done.returncode:
+                    print(f"[{side}] failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    print(f"| N | {args.against} p50 / p99 (in-process p50) | working tree p50 / p99 (in-process p50) | p50 ratio |")
+    print("|---|---|---|---|")
+    for n in args.agents:
+        before, after = rows[args.against].get(n), rows["working tree"].get(n)
+        if not (before and after):
+            continue
+        b, a = (np.median(np.array(r), axis=0) for r in (before, after))
+        print(
+            f"| {n} | {b[0]:.1f} / {b[1]:.1f} ms ({b[2]:.1f}) | {a[0]:.1f} / {a[1]:.1f} ms ({a[2]:.1f}) "
+            f"| {b[0] / a[0]:.2f}x |"
+        )
+
+
 # -- the driver ----------------------------------------------------------------------------------------------
 def free_port() -> int:
     with socket.socket() as probe:
@@ -161,8 +215,10 @@ def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool) -> d
 
     def on_reply(sealed: Sealed) -> None:
         with arrived:
-            replies.setdefault(sealed.step, {})[sealed.sender] = json.loads(sealed.body)
-            arrived.notify_all()
+            of_step = replies.setdefault(sealed.step, {})
+            of_step[sealed.sender] = json.loads(sealed.body)
+            if len(of_step) == n:  # wake the driver once per round, when the last agent's reply is in
+                arrived.notify_all()
 
     ports = [free_port() for _ in range(n)] if mesh else None
     with FlightBus(settings(prefix, read_flight_key(key_file), hub, True, ports), STATION, range(n)) as bus:
@@ -199,7 +255,8 @@ def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool) -> d
             bus.put("pose", stop, 0, json.dumps({"stop": True}).encode())
             with arrived:
                 arrived.wait_for(lambda: len(replies.get(stop, {})) == n, 30.0)
-            cpu = np.array([r["cpu_s"] for r in replies.get(stop, {}).values()]) / wall
+            cpu_s = np.array([r["cpu_s"] for r in replies.get(stop, {}).values()])
+            cpu = cpu_s / wall
             rejected: dict[str, int] = {}
             for reply in replies.get(stop, {}).values():
                 for reason, count in reply["rejected"].items():
@@ -220,6 +277,7 @@ def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool) -> d
         "bytes_per_s": delivered * payload * rounds / wall,
         "cpu_agent_mean": float(cpu.mean()) if cpu.size else float("nan"),
         "cpu_agent_max": float(cpu.max()) if cpu.size else float("nan"),
+        "cpu_ms_per_round": 1e3 * float(cpu_s.mean()) / rounds if cpu.size else float("nan"),
         "cpu_driver": cpu_driver / wall,
         "excluded_rounds": excluded,
         "degree": delivered / n,
@@ -233,13 +291,16 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=60)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--mesh", action="store_true", help="a full mesh of explicit endpoints instead of gossip")
+    parser.add_argument("--against", help="an earlier commit: its own bench on its own code, in the same run")
+    parser.add_argument("--repeats", type=int, default=1, help="with --against: runs of each side, alternating")
     args = parser.parse_args()
+    if args.against:
+        compare(args)
+        return
     print(
         f"uptime: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min load), "
         f"{os.cpu_count()} CPUs"
     )
-    import tempfile
-
     with tempfile.TemporaryDirectory() as folder:
         for n in args.agents:
             local = in_process_round_ms(n, args.rounds)
@@ -254,8 +315,9 @@ def main() -> None:
             print(
                 f"        GP messages {remote['published_per_s']:8.0f}/s published, "
                 f"{remote['delivered_per_s']:8.0f}/s delivered, {remote['bytes_per_s'] / 1e6:6.2f} MB/s delivered; "
-                f"CPU per agent {remote['cpu_agent_mean']:.0%} mean, {remote['cpu_agent_max']:.0%} max, driver "
-                f"{remote['cpu_driver']:.0%}; rounds with an exclusion {remote['excluded_rounds']}, states refused "
+                f"CPU per agent {remote['cpu_agent_mean']:.0%} mean, {remote['cpu_agent_max']:.0%} max "
+                f"({remote['cpu_ms_per_round']:.2f} ms a round), driver {remote['cpu_driver']:.0%}; "
+                f"rounds with an exclusion {remote['excluded_rounds']}, states refused "
                 f"{remote['rejected'] or 'none'} (warm-up included)"
             )
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,12 +47,18 @@ def upper_size(dim: int) -> int:
 
 
 @functools.lru_cache(maxsize=8)
-def _upper_indices(dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """np.triu_indices(dim), built once per dimension: every message of a round needs them."""
+def _triangle_indices(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """For an (E, E) matrix flattened row-major: where each upper-triangle entry sits (E(E+1)/2,), and which
+    upper-triangle entry each cell holds (E*E,). Built once per dimension; both directions are then gathers
+    (`take`), several times faster than the scatter into both triangles that every received state needed."""
     rows, cols = np.triu_indices(dim)
-    rows.flags.writeable = False
-    cols.flags.writeable = False
-    return rows, cols
+    upper_cells = rows * dim + cols
+    entry_of_cell = np.empty(dim * dim, dtype=np.intp)
+    entry_of_cell[upper_cells] = np.arange(len(rows))
+    entry_of_cell[cols * dim + rows] = np.arange(len(rows))
+    upper_cells.flags.writeable = False
+    entry_of_cell.flags.writeable = False
+    return upper_cells, entry_of_cell
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,8 +81,10 @@ class GPStateMessage:
     def from_state(
         cls, sender: int, sample_count: int, matrix: np.ndarray, vector: np.ndarray, t_ns: int
     ) -> "GPStateMessage":
-        rows, cols = _upper_indices(matrix.shape[-1])
-        return cls(int(sender), int(sample_count), _read_only(matrix[rows, cols]), _read_only(vector), int(t_ns))
+        upper_cells, _ = _triangle_indices(matrix.shape[-1])
+        upper = np.asarray(matrix, dtype=np.float64).reshape(-1).take(upper_cells)
+        upper.flags.writeable = False
+        return cls(int(sender), int(sample_count), upper, _read_only(vector), int(t_ns))
 
     @property
     def dim(self) -> int:
@@ -88,34 +97,24 @@ class GPStateMessage:
     @functools.cached_property
     def _full_matrix(self) -> np.ndarray:
         dim = self.dim
-        rows, cols = _upper_indices(dim)
-        out = np.zeros((dim, dim))
-        out[rows, cols] = self.sums_upper
-        out[cols, rows] = self.sums_upper
+        out = np.asarray(self.sums_upper, dtype=np.float64).take(_triangle_indices(dim)[1]).reshape(dim, dim)
         out.flags.writeable = False
         return out
 
     def validate(self, dim: int) -> None:
         """Raise MessageError unless this is a version-1 state of basis dimension `dim` with finite,
         positive semi-definite sums."""
-        verdicts = self._verdicts
-        if dim not in verdicts:
-            try:
-                self._validate_structure(dim)
-                self._validate_positive_semidefinite()
-                verdicts[dim] = None
-            except MessageError as error:
-                verdicts[dim] = error
-        verdict = verdicts[dim]
+        verdict = validate_all([self], dim)[0]
         if verdict is not None:
             raise verdict
 
     @functools.cached_property
-    def _verdicts(self) -> dict[int, MessageError | None]:
-        """validate()'s outcome by basis dimension: a message is immutable, so it is checked once."""
+    def verdicts(self) -> dict[int, MessageError | None]:
+        """Validation's outcome by basis dimension (None: valid), filled by validate_all: a message is immutable,
+        so it is checked once, however many nodes receive it."""
         return {}
 
-    def _validate_structure(self, dim: int) -> None:
+    def check_structure(self, dim: int) -> None:
         """The cheap checks: integer header, version, shapes, finite values, sample count."""
         if not all(isinstance(v, (int, np.integer)) for v in (self.sender, self.sample_count, self.t_ns, self.version)):
             raise MessageError("malformed", "sender, sample_count, t_ns and version must be integers")
@@ -134,29 +133,15 @@ class GPStateMessage:
                 f"sender {self.sender} sent sums of shape {upper.shape} and {vector.shape}, "
                 f"expected ({upper_size(dim)},) and ({dim},) for E = {dim}",
             )
-        if not (np.all(np.isfinite(upper)) and np.all(np.isfinite(vector))):
+        if not (np.isfinite(upper).all() and np.isfinite(vector).all()):
             raise MessageError("non_finite", f"sender {self.sender} sent NaN or inf")
         if self.sample_count < 0:
             raise MessageError("malformed", f"sender {self.sender} sent a negative sample count")
 
-    def _validate_positive_semidefinite(self) -> None:
-        """Sums of Phi Phi^T, mixed with non-negative weights, are PSD; anything else would break the
-        Cholesky factor of every node it reached.
-
-        The test is a Cholesky factorisation of the matrix shifted by 1e-9 times its largest diagonal
-        entry (a lower bound of its largest eigenvalue, so the tolerance is never looser than 1e-9 of
-        the sums' own size): four times cheaper than the eigenvalues, and it runs once per message,
-        however many nodes receive it.
-        """
-        matrix = self.matrix()
-        shift = 1e-9 * max(1.0, float(np.max(np.diag(matrix))))
-        try:
-            np.linalg.cholesky(matrix + shift * np.eye(len(matrix)))
-        except np.linalg.LinAlgError:
-            smallest = float(np.linalg.eigvalsh(matrix)[0])  # only for the message, on the rare failure
-            raise MessageError(
-                "not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {smallest:.3g}"
-            ) from None
+    def not_psd_error(self) -> MessageError:
+        """The refusal of a sums matrix that failed the PSD test (its smallest eigenvalue, for the message)."""
+        smallest = float(np.linalg.eigvalsh(self.matrix())[0])  # only on the rare failure
+        return MessageError("not_psd", f"sender {self.sender} sent a sums matrix with eigenvalue {smallest:.3g}")
 
     def encode(self) -> bytes:
         dim = self.dim
@@ -165,11 +150,15 @@ class GPStateMessage:
         return header + body.tobytes()
 
     @classmethod
-    def decode(cls, payload: bytes) -> "GPStateMessage":
-        """Parse the wire form; raises MessageError (malformed, version) on anything else."""
+    def decode(cls, payload: bytes | bytearray | memoryview) -> "GPStateMessage":
+        """Parse the wire form; raises MessageError (malformed, version) on anything else.
+
+        The arrays are read-only views of the payload (bytes are immutable), not copies: a receiver decodes
+        every neighbour's state of every round."""
         if not isinstance(payload, (bytes, bytearray, memoryview)):
             raise MessageError("malformed", f"expected bytes, got {type(payload).__name__}")
-        payload = bytes(payload)
+        if not isinstance(payload, bytes):
+            payload = bytes(payload)  # a mutable buffer is copied once, so the views cannot change under a node
         if len(payload) < _HEADER.size:
             raise MessageError("malformed", f"{len(payload)} bytes is shorter than the {_HEADER.size}-byte header")
         magic, version, dim, sender, sample_count, t_ns = _HEADER.unpack_from(payload)
@@ -180,8 +169,59 @@ class GPStateMessage:
         expected = _HEADER.size + (upper_size(dim) + dim) * _FLOAT.itemsize
         if len(payload) != expected:
             raise MessageError("malformed", f"{len(payload)} bytes, expected {expected} for E = {dim}")
-        body = _read_only(np.frombuffer(payload, dtype=_FLOAT, offset=_HEADER.size))
+        body = np.frombuffer(payload, dtype=_FLOAT, offset=_HEADER.size)  # read-only: a view of bytes
         return cls(sender, sample_count, body[: upper_size(dim)], body[upper_size(dim) :], t_ns, version)
+
+
+def claimed_sender(payload: bytes) -> int | None:
+    """The sender a GP-state payload's header names, or None when it has no such header (the node refuses it,
+    by reason): read from the header alone, without decoding the sums."""
+    if len(payload) < _HEADER.size or payload[:4] != _MAGIC:
+        return None
+    return int(_HEADER.unpack_from(payload)[3])
+
+
+def validate_all(messages: Sequence[GPStateMessage], dim: int) -> list[MessageError | None]:
+    """GPStateMessage.validate of each of `messages` for basis dimension `dim`: None (valid) or its refusal.
+
+    Each verdict is cached in its message. The messages not yet checked are checked together: structure one by
+    one (cheap), then one batched Cholesky of their sums matrices for the PSD test (the same per-matrix LAPACK
+    factorisation, without numpy's per-call overhead, which made the PSD test ~60 us of a receiver's ~80 us per
+    neighbour and round). Only when the batch fails is each matrix factorised alone, to name the culprit.
+
+    PSD test: sums of Phi Phi^T, mixed with non-negative weights, are PSD; anything else would break the
+    Cholesky factor of every node it reached. The test factorises the matrix shifted by 1e-9 times its largest
+    diagonal entry (a lower bound of its largest eigenvalue, so the tolerance is never looser than 1e-9 of the
+    sums' own size): four times cheaper than the eigenvalues.
+    """
+    structured = []
+    for message in messages:
+        if dim not in message.verdicts:
+            try:
+                message.check_structure(dim)
+                structured.append(message)
+            except MessageError as error:
+                message.verdicts[dim] = error
+    if structured:
+        matrices = np.stack([m.matrix() for m in structured])
+        shifts = 1e-9 * np.maximum(1.0, np.max(np.diagonal(matrices, axis1=1, axis2=2), axis=1))
+        shifted = matrices + shifts[:, None, None] * np.eye(dim)
+        try:
+            np.linalg.cholesky(shifted)
+            passed = [True] * len(structured)
+        except np.linalg.LinAlgError:
+            passed = [_factorises(matrix) for matrix in shifted]
+        for message, ok in zip(structured, passed):
+            message.verdicts[dim] = None if ok else message.not_psd_error()
+    return [message.verdicts[dim] for message in messages]
+
+
+def _factorises(matrix: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _read_only(values: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from .basis import KLBasis, kl_basis
 from .gp import GPConfig, GPSums, Posterior, accumulate, grid_projector, merge_states, posterior, predict_points
 from .grid import MapGrid
-from .message import GPStateMessage, MessageError
+from .message import GPStateMessage, MessageError, validate_all
 from .transport import Transport
 
 _log = logging.getLogger(__name__)
@@ -107,11 +107,17 @@ class GPNode:
     def _accept(
         self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float], min_t_ns: int | None
     ) -> dict[int, GPStateMessage]:
-        valid: list[GPStateMessage] = []
+        decoded: list[GPStateMessage] = []
         for item in messages:
             try:
-                message = item if isinstance(item, GPStateMessage) else GPStateMessage.decode(item)
-                message.validate(self.basis.dim)
+                decoded.append(item if isinstance(item, GPStateMessage) else GPStateMessage.decode(item))
+            except MessageError as error:
+                self._reject(error)
+        valid: list[GPStateMessage] = []
+        for message, verdict in zip(decoded, validate_all(decoded, self.basis.dim)):  # one batched PSD test
+            try:
+                if verdict is not None:
+                    raise verdict
                 if message.sender == self.agent_id:
                     raise MessageError("own_sender", f"a message claims to come from node {self.agent_id} itself")
                 if message.sender not in self.roster:

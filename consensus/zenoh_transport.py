@@ -33,7 +33,7 @@ from types import TracebackType
 
 import zenoh
 
-from .message import GPStateMessage, MessageError
+from .message import GPStateMessage, MessageError, claimed_sender
 from .node import GPNode
 from .transport import Transport
 
@@ -181,9 +181,16 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 
 
 def seal(key: bytes, key_expr: str, sender: int, step: int, round_index: int, body: bytes) -> bytes:
-    header = _SEAL_HEADER.pack(_SEAL_MAGIC, SEAL_VERSION, sender, step, round_index)
-    mac = hmac.new(key, key_expr.encode() + header + body, hashlib.sha256).digest()
-    return header + body + mac
+    signed = _SEAL_HEADER.pack(_SEAL_MAGIC, SEAL_VERSION, sender, step, round_index) + body
+    return signed + _mac(key, key_expr, signed)
+
+
+def _mac(key: bytes, key_expr: str, signed: bytes | memoryview) -> bytes:
+    """HMAC-SHA256 over the key expression and the signed bytes, in one pass without joining them (a GP state
+    is ~7 KB, and every receiver checks every neighbour's)."""
+    mac = hmac.new(key, key_expr.encode(), hashlib.sha256)
+    mac.update(signed)
+    return mac.digest()
 
 
 @dataclass(frozen=True)
@@ -210,22 +217,14 @@ def unseal(key: bytes, key_expr: str, payload: bytes) -> tuple[int, int, int, by
         raise MessageError("malformed", f"bad magic {magic!r}")
     if version != SEAL_VERSION:
         raise MessageError("version", f"seal version {version}, this process speaks {SEAL_VERSION}")
-    signed, mac = payload[:-_MAC_SIZE], payload[-_MAC_SIZE:]
-    if not hmac.compare_digest(mac, hmac.new(key, key_expr.encode() + signed, hashlib.sha256).digest()):
+    view = memoryview(payload)
+    if not hmac.compare_digest(view[-_MAC_SIZE:], _mac(key, key_expr, view[:-_MAC_SIZE])):
         raise MessageError("bad_mac", f"a message on {key_expr} is not sealed with this flight's key")
-    return sender, step, round_index, signed[_SEAL_HEADER.size :]
+    return sender, step, round_index, payload[_SEAL_HEADER.size : -_MAC_SIZE]
 
 
 def _close(session: zenoh.Session) -> None:
     session.close()  # type: ignore[no-untyped-call]  # zenoh's stub leaves close() unannotated
-
-
-def _claimed_sender(body: bytes) -> int | None:
-    """The sender a GP-state body names, or None when it is not one (the node refuses it, by reason)."""
-    try:
-        return GPStateMessage.decode(body).sender
-    except MessageError:
-        return None
 
 
 class FlightBus:
@@ -374,6 +373,7 @@ class ZenohTransport(Transport):
         self.round: tuple[int, int] = (-1, -1)
         self._states: dict[tuple[int, int], dict[int, bytes]] = {}
         self._arrived = threading.Condition()
+        self._awaited: frozenset[int] | None = None  # whom wait() waits for; None while nobody waits
         bus.subscribe("gp", self._on_state)
 
     def start_round(self, step: int, round_index: int) -> None:
@@ -400,27 +400,32 @@ class ZenohTransport(Transport):
         `deadline`; returns the senders heard."""
         wanted = frozenset(senders) - {self.agent_id}
         with self._arrived:
+            self._awaited = wanted
+            try:
+                while not self._all_arrived():
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    self._arrived.wait(left)
+            finally:
+                self._awaited = None
+            return wanted & self._states.get(self.round, {}).keys()
 
-            def heard() -> frozenset[int]:
-                return wanted & self._states.get(self.round, {}).keys()
-
-            while heard() != wanted:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                self._arrived.wait(left)
-            return heard()
+    def _all_arrived(self) -> bool:
+        """Whether every awaited sender's state of this round is in (called holding the condition's lock)."""
+        return self._awaited is not None and self._awaited <= self._states.get(self.round, {}).keys()
 
     def _on_state(self, message: Sealed) -> None:
         with self._arrived:
             if message.order < self.round:
                 self.bus.count_rejection("late")
                 return
-            if _claimed_sender(message.body) not in (None, message.sender):
+            if claimed_sender(message.body) not in (None, message.sender):
                 self.bus.count_rejection("sender_mismatch")  # a member speaking for another
                 return
             self._states.setdefault(message.order, {})[message.sender] = message.body
-            self._arrived.notify_all()
+            if self._all_arrived():  # wake the round once, when it is complete, not at every neighbour's state
+                self._arrived.notify_all()
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ class DistributedPipeline(PolicyPipeline):
         self._replies: dict[int, dict[int, AgentReply]] = {}
         self._arrived = threading.Condition()
         self._current = -1
+        self._awaited: set[int] = set()  # the mission agents whose replies decide() waits for
         self.bus = FlightBus(settings, STATION, range(self.n))
         try:
             self.bus.subscribe("action", self._on_reply)
@@ -73,15 +74,16 @@ class DistributedPipeline(PolicyPipeline):
                 self.bus.count_rejection("late")
                 return
             self._replies.setdefault(reply.step, {})[reply.agent] = reply
-            self._arrived.notify_all()
+            if reply.step == self._current and self._awaited <= self._replies[reply.step].keys():
+                self._arrived.notify_all()  # once, when the step's last awaited reply is in
 
     def decide(self, inputs: StepInputs, readings: SensorReadings, graph: CommGraph):
         step = inputs.step
+        wanted = set(np.flatnonzero(readings.measured).tolist())
         with self._arrived:
-            self._current = step
+            self._current, self._awaited = step, wanted
             self._replies = {s: r for s, r in self._replies.items() if s >= step}
         self.bus.put("pose", step, 0, StepBroadcast(step, inputs.t_ns, readings, graph, inputs.velocities).encode())
-        wanted = set(np.flatnonzero(readings.measured).tolist())
         deadline = time.monotonic() + self.step_deadline_s
         with self._arrived:
             while not wanted <= self._replies.get(step, {}).keys():
