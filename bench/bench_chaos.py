@@ -1,5 +1,5 @@
 """The fault campaign, long (issue 12): dry-run flights back to back under seeded fault schedules
-(deploy/station/fault_campaign.py) until the flights add up to --minutes of flight, every other one cut by
+(deploy/fault_campaign.py) until the flights add up to --minutes of flight, every other one cut by
 a real SIGTERM at a random moment; each checked as hil_tests/test_chaos.py checks its two.
 
 Figures printed: per flight its seed, exit status, flight seconds, faults applied and problems found; then
@@ -20,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from cfswarm.deploy.fault_campaign import run_campaign
 from cfswarm.deploy.station.exit_codes import ExitCode
-from cfswarm.deploy.station.fault_campaign import run_campaign
 
 
 def main() -> None:

@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
+from cfswarm.deploy.fault_campaign import FaultKind, make_schedule, run_campaign
 from cfswarm.deploy.station.exit_codes import ExitCode
-from cfswarm.deploy.station.fault_campaign import FaultKind, make_schedule, run_campaign
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the campaign reads /proc")
 

@@ -27,11 +27,11 @@ import pytest
 
 from cfswarm.deploy.commands._flight import print_summary
 from cfswarm.deploy.config import default_dry_run_config_path, load_config
+from cfswarm.deploy.fault_campaign import alive, descendants, udp_ports
 from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.recording import topics
 from cfswarm.deploy.recording.reader import FlightLog
 from cfswarm.deploy.station.exit_codes import ExitCode
-from cfswarm.deploy.station.fault_campaign import alive, descendants, udp_ports
 from cfswarm.deploy.station.replay import replay
 from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.virtual_lab import VirtualLab

@@ -1,7 +1,7 @@
 """The fault campaign: a dry-run mission under a seeded schedule of every fault the virtual lab can inject,
 and the checks that the flight ended safely and its log holds the whole of it (issue 12).
 
-One run is two processes. The flight (`python -m cfswarm.deploy.station.fault_campaign --seed S ...`) is
+One run is two processes. The flight (`python -m cfswarm.deploy.fault_campaign --seed S ...`) is
 `cfswarm dry-run` (the same `run_session` and `fly`, the default A3T3O2 mission) with a `FaultInjector`
 that, from the first mission tick on, applies the schedule to its own virtual lab and station: link outages
 and recoveries of single Crazyflies, radio packet loss and latency, mocap dropouts and occlusions, battery
@@ -444,7 +444,7 @@ def run_campaign(
         [
             sys.executable,
             "-m",
-            "cfswarm.deploy.station.fault_campaign",
+            "cfswarm.deploy.fault_campaign",
             "--seed",
             str(seed),
             "--duration",
@@ -583,7 +583,7 @@ def _check_log(run: CampaignRun, log_path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cfswarm.deploy.station.fault_campaign", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m cfswarm.deploy.fault_campaign", description=__doc__)
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--duration", type=float, required=True, help="mission seconds")
     parser.add_argument("--faults-per-s", type=float, default=1.0)
