@@ -25,10 +25,10 @@ from typing import Callable
 from cfswarm.deploy.station.script_policy import ScriptCommands, ScriptPolicy, script_policy
 from cfswarm.deploy.commands._flight import mocap_and_vehicles, summarise
 from cfswarm.deploy.config import ConfigError, FlightConfig, config_to_dict, load_config, parse_config
-from cfswarm.deploy.recording.live import LiveViewOptions, OperatorCall, OperatorCalls
+from cfswarm.deploy.operator import Operator, OperatorCall, OperatorCalls
+from cfswarm.deploy.recording.live import LiveViewOptions
 from cfswarm.deploy.recording.messages import ScriptCommand, ScriptCommandKind
 from cfswarm.deploy.station.exit_codes import ExitCode
-from cfswarm.deploy.station.inputs import Operator
 from cfswarm.deploy.station.loop import TickOutput
 from cfswarm.deploy.station.phases import AgentMode
 from cfswarm.deploy.station.runner import FlightSummary, OperatorSignals, fly

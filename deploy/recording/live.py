@@ -18,7 +18,6 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
-import threading
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -27,7 +26,7 @@ import foxglove
 from foxglove import MessageSchema, Schema, Service, ServiceRequest, ServiceSchema
 from foxglove.websocket import Capability
 
-from cfswarm.deploy.station.inputs import Operator
+from cfswarm.deploy.operator import Operator, OperatorCall, OperatorCalls
 
 log = logging.getLogger(__name__)
 
@@ -108,33 +107,6 @@ _REPLY_SCHEMA = MessageSchema(
 
 
 LIVE_SOURCE = "live-view"  # the source of events about the live view: where it listens, what its clients asked
-
-
-@dataclass(frozen=True)
-class OperatorCall:
-    """One thing an operator's program asked of the flight, for the loop to log (and act on) at its next tick."""
-
-    text: str  # the event's text
-    source: str  # the event's source, e.g. "live-view" or "script"
-    action: Operator | None = None  # a request for every vehicle; None: the call is only logged
-
-
-class OperatorCalls:
-    """Calls made from other threads (the live view's server, a script), held until the loop takes them."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._calls: list[OperatorCall] = []
-
-    def push(self, call: OperatorCall) -> None:
-        with self._lock:
-            self._calls.append(call)
-
-    def take(self) -> list[OperatorCall]:
-        """The calls since the last take, in order."""
-        with self._lock:
-            calls, self._calls = self._calls, []
-        return calls
 
 
 def action_services(calls: OperatorCalls) -> list[Service]:

@@ -10,40 +10,11 @@ frame's receipt time when a frame arrived, else the time the loop stopped waitin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 
+from cfswarm.deploy.operator import Operator as Operator  # re-exported: part of a TickInput
 from cfswarm.deploy.radio.base import Telemetry
 from cfswarm.deploy.radio.base import VehicleStatus as VehicleStatus  # re-exported: part of a TickInput
 from cfswarm.mocap.frame import MocapFrame
-
-
-class Operator(str, Enum):
-    """The operator's request, for every vehicle (a stop signal, or a key) or for one (a key)."""
-
-    NONE = "none"
-    LAND_ALL = "land all"  # the first stop signal, or the key L
-    STOP_ALL = "stop all"  # the second stop signal, or the key X: motors off
-    LAND = "land"  # one vehicle, by the key l
-    STOP = "stop"  # one vehicle's motors off, by the key x
-    # The flight's own program ends it (a script's land(), docs/script-api.md §2): every vehicle lands and the
-    # flight completed, where LAND_ALL is an abort.
-    FINISH = "finish"
-
-    @property
-    def lands(self) -> bool:
-        return self in (Operator.LAND_ALL, Operator.LAND, Operator.FINISH)
-
-    @property
-    def stops(self) -> bool:
-        return self in (Operator.STOP_ALL, Operator.STOP)
-
-    def over(self, other: "Operator") -> "Operator":
-        """The stronger of two requests: a stop beats a landing, an abort's landing a finish, and any of them none."""
-
-        def rank(request: Operator) -> tuple[bool, bool, bool]:
-            return request.stops, request.lands, request is not Operator.FINISH
-
-        return self if rank(self) >= rank(other) else other
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 from cfswarm.deploy.config import FlightConfig, config_to_dict
+from cfswarm.deploy.operator import OperatorCalls
 from cfswarm.deploy.pose_forwarding import make_pose_forwarder
 from cfswarm.deploy.radio.base import LinkError
 from cfswarm.deploy.radio.radio_worker import held_casts
@@ -35,7 +36,6 @@ from cfswarm.deploy.recording.live import (
     SERVICE_NAMES,
     LiveView,
     LiveViewOptions,
-    OperatorCalls,
     exposure_warning,
 )
 from cfswarm.deploy.recording.topics import (
