@@ -16,7 +16,8 @@ def add_arguments(parser) -> None:
         "config",
         nargs="?",
         help="training TOML (default: policy/configs/train_a3t3o2_guided.toml, "
-        "the shipped run; train_a3t3o2.toml is the unguided MADDPG)",
+        "the shipped run; train_a3t3o2.toml is the unguided MADDPG, train_a3t3o2_residual.toml a residual on the "
+        "classical controller)",
     )
     parser.add_argument(
         "--out", required=True, help="run folder: checkpoint, metrics.csv, tensorboard/, learning_curve.png"
