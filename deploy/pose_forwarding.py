@@ -26,7 +26,7 @@ from cfswarm.deploy.config import FlightConfig
 from cfswarm.deploy.radio.base import LinkError, VehicleLink
 from cfswarm.deploy.radio.broadcast import Broadcaster, can_carry, encode_poses, encode_positions, open_broadcasters
 from cfswarm.deploy.radio.crazyradio import address_byte, broadcast_problems, radio_groups
-from cfswarm.deploy.radio.radio_worker import held_casts
+from cfswarm.deploy.radio.radio_worker import WorkerLink, held_casts
 from cfswarm.mocap.frame import MocapFrame
 from cfswarm.mocap.tracker import Tracker
 
@@ -215,9 +215,15 @@ def make_pose_forwarder(
     }
     broadcast_agents = {agent for members in groups.values() for agent, _ in members}
     rest = {name: link for name, link in links.items() if name not in broadcast_agents}
+    # a radio whose links a worker runs: that worker holds the dongle, so it sends the broadcasts too
+    workers = {
+        radio: link.worker
+        for radio, members in groups.items()
+        if isinstance(link := links.get(members[0][0]), WorkerLink)
+    }
     return BroadcastPoseForwarder(
         groups,
-        open_broadcasters(cfg, groups),
+        open_broadcasters(cfg, groups, workers),
         tracker,
         PoseForwarder(rest, tracker, orientation) if rest else None,
         orientation,

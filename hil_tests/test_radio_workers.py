@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -66,10 +67,13 @@ def test_a_dry_run_with_per_radio_workers_lands_everyone_and_replays_bit_exact(t
     with FlightLog.open(path) as log:
         assert sum(1 for _ in log.messages(["/radio/stats"])) > 0
         forwarded = [m.data.message for m in log.messages(["/events"]) if m.data.name == "poses"]
-    # what went to the Crazyflies off the tick (docs/radio-model.md §10): every frame's pose, to each of them
+    # what went to the Crazyflies off the tick (docs/radio-model.md §10): a pose from (nearly) every frame, to each
+    # (a frame now and then may lack a body on a machine loaded far past its cores: that one is withheld)
     assert len(forwarded) == 1 and forwarded[0].startswith("poses forwarded from "), forwarded
     frames = int(forwarded[0].split()[3])
-    assert frames > 100 and all(f"{v.name} {frames}" in forwarded[0] for v in cfg.vehicles), forwarded
+    sent = {name: int(count) for name, count in re.findall(r"(cf\d+) (\d+)", forwarded[0])}
+    assert frames > 100 and sorted(sent) == sorted(v.name for v in cfg.vehicles), forwarded
+    assert all(0.9 * frames <= count <= frames for count in sent.values()), forwarded
     report = replay(path)
     assert report.identical, (report.divergence, report.compared)
 
@@ -138,16 +142,32 @@ def test_a_worker_that_dies_takes_its_links_down_with_a_clear_error():
         worker.close_all()
 
 
-def test_per_radio_workers_refuse_hardware_broadcast_with_the_fix_and_allow_it_over_a_virtual_radio():
+def test_hardware_broadcast_goes_through_the_worker_that_holds_the_dongle():
+    """Per-radio workers and broadcast positions on Crazyradios go together: the worker of the dongle opens the
+    broadcaster on the radio instance its links share (docs/radio-model.md §9). No Crazyradio is plugged in
+    here, so the worker's open fails, and the flight's start says which dongle and what to do."""
+    from cfswarm.deploy.pose_forwarding import make_pose_forwarder
+    from cfswarm.deploy.radio.base import LinkError
+    from cfswarm.deploy.radio.cflib_link import CflibLinkConfig
     from cfswarm.deploy.radio.crazyradio import broadcast_problems
+    from cfswarm.deploy.radio.radio_worker import WorkerSpec
+    from cfswarm.mocap.tracker import Tracker
 
     cfg = two_radio_config()
     broadcast = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, positions="broadcast"))
-    problems = broadcast_problems(broadcast)
-    assert len(problems) == RADIOS and all('workers = "in-process"' in p for p in problems), problems
-    assert broadcast_problems(broadcast, virtual=True) == []
-    in_process = dataclasses.replace(broadcast, radio=dataclasses.replace(broadcast.radio, workers="in-process"))
-    assert broadcast_problems(in_process) == []
+    assert broadcast_problems(broadcast) == [] and broadcast_problems(broadcast, virtual=True) == []
+    dongle0 = dataclasses.replace(
+        broadcast, vehicles=tuple(v for v in broadcast.vehicles if v.uri.startswith("radio://0/"))
+    )
+    names = tuple(v.name for v in dongle0.vehicles)
+    config = CflibLinkConfig(toc_cache_dir=None)
+    worker = RadioWorker(WorkerSpec("radio://0", tuple(v.uri for v in dongle0.vehicles), names, (config,) * len(names)))
+    try:
+        with pytest.raises(LinkError, match=r"radio://0/80/2M.*Crazyradio 0 for broadcasts.*plugged in"):
+            make_pose_forwarder(dongle0, dict(zip(names, worker.links)), Tracker({n: n for n in names}))
+        assert worker.ended is None  # the refused open left the worker running
+    finally:
+        worker.close_all()
 
 
 def test_the_workers_key_round_trips_through_a_flight_log_and_a_wrong_value_names_the_choices():

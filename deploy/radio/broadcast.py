@@ -3,7 +3,8 @@ frame per radio and never acknowledged (docs/radio-model.md §5, §6).
 
 `encode_positions` / `encode_poses` build the CRTP packets byte for byte as crazyflie-firmware's
 crtp_localization_service.c reads them; a broadcaster sends them: `UdpBroadcaster` to a virtual radio's
-broadcast port, `CrazyradioBroadcaster` through the dongle cflib's own links already share.
+broadcast port, `CrazyradioBroadcaster` through the dongle cflib's own links already share (in the station
+process, or in the radio worker that holds the dongle: `radio_worker.WorkerBroadcaster`).
 """
 
 from __future__ import annotations
@@ -13,12 +14,13 @@ import math
 import socket
 import struct
 import threading
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Protocol
 
 from cfswarm.deploy.config import FlightConfig
 from cfswarm.deploy.radio.base import LinkError, Quaternion, Vector3
 from cfswarm.deploy.radio.crazyradio import POSES_PER_PACKET, POSITIONS_PER_PACKET
+from cfswarm.deploy.radio.radio_worker import RadioWorker, WorkerBroadcaster
 
 logger = logging.getLogger(__name__)
 
@@ -200,14 +202,20 @@ class CrazyradioBroadcaster:
         self._radio.close()
 
 
-def open_broadcasters(cfg: FlightConfig, radios: Iterable[str]) -> dict[str, Broadcaster]:
+def open_broadcasters(
+    cfg: FlightConfig, radios: Iterable[str], workers: Mapping[str, RadioWorker] | None = None
+) -> dict[str, Broadcaster]:
     """One broadcaster per radio name: to the udp address [radio.broadcast] gives it (a virtual radio, even one
-    named radio://... in a dry-run), else through the Crazyradio a radio:// name says."""
+    named radio://... in a dry-run), else through the Crazyradio a radio:// name says: by the radio worker that
+    holds it when `workers` names one for the radio, else from this process."""
     opened: dict[str, Broadcaster] = {}
+    workers = workers or {}
     try:
         for radio in radios:
             if radio in cfg.radio.broadcast:
                 opened[radio] = UdpBroadcaster(radio, cfg.radio.broadcast[radio])
+            elif radio.startswith("radio://") and radio in workers:
+                opened[radio] = WorkerBroadcaster(workers[radio], radio)
             elif radio.startswith("radio://"):
                 opened[radio] = CrazyradioBroadcaster(radio)
             else:

@@ -119,13 +119,6 @@ def broadcast_problems(cfg: FlightConfig, virtual: bool = False) -> list[str]:
                 )
             else:
                 seen[ident] = k
-        on_dongle = any(cfg.vehicles[k].uri.startswith("radio://") for k in members)
-        if cfg.radio.workers == "per-radio" and on_dongle and not virtual:
-            # the broadcaster would open the dongle its worker holds, and a Crazyradio opens once (§9)
-            problems.append(
-                f"radio {radio!r}: broadcast positions go through the station's own Crazyradio, which "
-                'a radio worker holds; set [radio] workers = "in-process" or positions = "unicast"'
-            )
         over_udp = any(cfg.vehicles[k].uri.startswith("udp://") for k in members)
         if over_udp and radio not in cfg.radio.broadcast and not virtual:
             problems.append(

@@ -6,7 +6,8 @@ down a pipe to a child process, where the real CflibSwarm of that dongle's Crazy
 telemetry, streams setpoints and poses and repeats the manoeuvres, on its own interpreter lock. The child
 sends back each link's Telemetry when it changes and its manoeuvre reports; a link's `telemetry()` is the
 latest one received, so the tick reads (and records) plain values and replay stays exact. A tick's setpoints and
-a frame's poses go down as one message per worker (`held_casts`), not one per vehicle.
+a frame's poses go down as one message per worker (`held_casts`), not one per vehicle. Packed-position broadcasts
+on the worker's dongle go through it too (`WorkerBroadcaster`): the worker holds the Crazyradio.
 
 The worker dies with the station: it exits on the pipe's end of file (the station process gone, a SIGKILL
 included) and Linux kills it when its parent dies; it ignores SIGINT, SIGTERM and SIGHUP, which reach the
@@ -37,6 +38,8 @@ logger = logging.getLogger(__name__)
 PUBLISH_PERIOD_S = 0.005  # how often the worker looks for new telemetry: well inside the 10 ms pose log period
 REPLY_MARGIN_S = 10.0  # a call's own timeout plus this, before the station gives up on the worker
 EXIT_WAIT_S = 5.0  # close_all: how long the worker has to close its links before it is killed
+BROADCASTS = "broadcasts"  # the index of a worker's broadcasters in its casts and calls, where a link's number goes
+BROADCAST_OPEN_TIMEOUT_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,34 @@ def _worker_main(spec: WorkerSpec, conn: Connection, parent_pid: int) -> None:
     _Worker(spec, conn).run()
 
 
+class _Broadcasts:
+    """The packed-position broadcasters of the worker's dongle, by radio name: cflib's RadioManager hands them the
+    radio instance this process's links already share (docs/radio-model.md §6)."""
+
+    def __init__(self) -> None:
+        self.by_radio: dict[str, Any] = {}
+
+    def open(self, radio: str) -> None:
+        from cfswarm.deploy.radio.broadcast import CrazyradioBroadcaster
+
+        if radio not in self.by_radio:
+            self.by_radio[radio] = CrazyradioBroadcaster(radio)  # LinkError naming the dongle and the fix
+
+    def send(self, radio: str, packets: list[bytes]) -> None:
+        if radio not in self.by_radio:
+            raise LinkError(f"radio {radio!r}: no broadcaster open in this worker")
+        self.by_radio[radio].send(packets)
+
+    def close(self, radio: str) -> None:
+        broadcaster = self.by_radio.pop(radio, None)
+        if broadcaster is not None:
+            broadcaster.close()
+
+    def close_all(self) -> None:
+        for radio in list(self.by_radio):
+            self.close(radio)
+
+
 class _Worker:
     def __init__(self, spec: WorkerSpec, conn: Connection):
         from cfswarm.deploy.radio.cflib_link import CflibSwarm
@@ -70,6 +101,7 @@ class _Worker:
         self.swarm = CflibSwarm(spec.uris, spec.names, spec.configs[0] if spec.configs else None)
         for link, config in zip(self.swarm.links, spec.configs):
             link.config = config
+        self.broadcasts = _Broadcasts()
         self.calls = ThreadPoolExecutor(max_workers=1, thread_name_prefix="radio-worker-call")
         self.stopping = threading.Event()
 
@@ -97,18 +129,24 @@ class _Worker:
         finally:
             self.stopping.set()
             self.calls.shutdown(wait=True, cancel_futures=True)
+            self.broadcasts.close_all()
             self.swarm.close_all()
             os._exit(0)
 
-    def cast(self, index: int, method: str, args: tuple) -> None:
-        link = self.swarm.links[index]
-        try:
-            getattr(link, method)(*args)
-        except LinkError as error:  # the station's tick does not wait on a send; it reads the link's state
-            self.send(("cast_error", index, method, str(error)))
+    def target(self, index: int | str | None) -> Any:
+        """A link (its number), the whole swarm (None) or the dongle's broadcasters (BROADCASTS)."""
+        if index == BROADCASTS:
+            return self.broadcasts
+        return self.swarm if index is None else self.swarm.links[index]
 
-    def call(self, call_id: int, index: int | None, method: str, args: tuple) -> None:
-        target = self.swarm if index is None else self.swarm.links[index]
+    def cast(self, index: int | str, method: str, args: tuple) -> None:
+        try:
+            getattr(self.target(index), method)(*args)
+        except Exception as error:  # noqa: BLE001 - the tick does not wait on a send; one failed send ends no worker
+            self.send(("cast_error", index, method, str(error) if isinstance(error, LinkError) else repr(error)))
+
+    def call(self, call_id: int, index: int | str | None, method: str, args: tuple) -> None:
+        target = self.target(index)
         try:
             result = getattr(target, method)(*args)
             self.send(("reply", call_id, result, self.snapshot()))
@@ -119,7 +157,7 @@ class _Worker:
                 (
                     "error",
                     call_id,
-                    f"{self.swarm.links[index].name if index is not None else 'swarm'}: "
+                    f"{self.swarm.links[index].name if isinstance(index, int) else index or 'swarm'}: "
                     f"{method}: {type(error).__name__}: {error}",
                 )
             )
@@ -311,7 +349,7 @@ class RadioWorker:
                 f"radio worker {self.spec.dongle} is gone ({error}); the flight lands what it can"
             ) from None
 
-    def cast(self, index: int, method: str, args: tuple) -> None:
+    def cast(self, index: int | str, method: str, args: tuple) -> None:
         held = getattr(self._held, "casts", None)
         if held is not None:
             held.append((index, method, args))
@@ -328,7 +366,7 @@ class RadioWorker:
         if held:
             self._send(("casts", held))
 
-    def call(self, index: int | None, method: str, args: tuple, timeout_s: float) -> Any:
+    def call(self, index: int | str | None, method: str, args: tuple, timeout_s: float) -> Any:
         call_id = next(self._ids)
         future: Future = Future()
         self._pending[call_id] = future
@@ -359,7 +397,9 @@ class RadioWorker:
                 elif kind == "error":
                     self._resolve(message[1], error=LinkError(message[2]))
                 elif kind == "cast_error":
-                    logger.warning("%s: %s refused: %s", self.links[message[1]].name, message[2], message[3])
+                    index = message[1]
+                    who = self.links[index].name if isinstance(index, int) else f"{self.spec.dongle} {index}"
+                    logger.warning("%s: %s refused: %s", who, message[2], message[3])
         except (EOFError, OSError):
             self._died()
 
@@ -398,6 +438,26 @@ def dongle_of(radio: str) -> str:
     return radio
 
 
+class WorkerBroadcaster:
+    """A Broadcaster (deploy/radio/broadcast.py) for a radio whose dongle a worker holds: each frame's packets go
+    down the pipe as one message and the worker sends them through cflib's own radio instance, as the station
+    would in-process (docs/radio-model.md §6, §9). Opening asks the worker and waits: LinkError naming the
+    dongle and the fix when it cannot open it."""
+
+    def __init__(self, worker: RadioWorker, radio: str):
+        self.name, self.worker = radio, worker
+        worker.call(BROADCASTS, "open", (radio,), BROADCAST_OPEN_TIMEOUT_S)
+
+    def send(self, packets: Sequence[bytes]) -> None:
+        self.worker.cast(BROADCASTS, "send", (self.name, list(packets)))
+
+    def close(self) -> None:
+        try:
+            self.worker.cast(BROADCASTS, "close", (self.name,))
+        except LinkError:
+            pass  # the worker is gone, and the dongle with it
+
+
 @contextlib.contextmanager
 def held_casts(links: Iterable[object]) -> Iterator[list[str]]:
     """Within the block, the sends of this thread to `links` that live in radio workers are held, and at its end
@@ -417,4 +477,4 @@ def held_casts(links: Iterable[object]) -> Iterator[list[str]]:
                 problems.append(f"{', '.join(worker.spec.names)}: not sent: {error}")
 
 
-__all__ = ["RadioWorker", "WorkerLink", "WorkerSpec", "dongle_of", "held_casts"]
+__all__ = ["RadioWorker", "WorkerBroadcaster", "WorkerLink", "WorkerSpec", "dongle_of", "held_casts"]

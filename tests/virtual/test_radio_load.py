@@ -24,8 +24,7 @@ def _swarm(count: int, radios: int, positions: str, tmp_path: Path) -> Path:
         {**template, "name": f"cf{k}", "rigid_body": f"cf{k}", "uri": f"radio://{k % radios}/80/2M/E7E7E7E7{k + 1:02X}"}
         for k in range(count)
     ]
-    # hardware broadcasts go through the station's own Crazyradio, which a radio worker would hold (radio-model §9)
-    document["radio"] = {"positions": positions, **({"workers": "in-process"} if positions == "broadcast" else {})}
+    document["radio"] = {"positions": positions}
     path = tmp_path / f"swarm_{count}_{radios}_{positions}.toml"
     path.write_text(tomli_w.dumps(document))
     return path
