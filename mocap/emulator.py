@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from cfswarm.mocap import natnet
 from cfswarm.mocap.frame import BodyPose
-from cfswarm.mocap.source import ignore_stop_signals
+from cfswarm.worker_process import ignore_stop_signals
 from cfswarm.mocap.truth import TruthBoard
 
 MIN_RATE_HZ = 100.0

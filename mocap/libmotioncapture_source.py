@@ -17,7 +17,6 @@ state machine and the watchdog on the caller's thread as before.
 from __future__ import annotations
 
 import collections
-import ctypes
 import enum
 import ipaddress
 import logging
@@ -33,7 +32,8 @@ from multiprocessing.connection import Connection
 from types import MappingProxyType
 
 from cfswarm.mocap.frame import BodyPose, MocapFrame
-from cfswarm.mocap.source import BodyCheck, EventKind, MocapError, MocapEvent, ignore_stop_signals
+from cfswarm.mocap.source import BodyCheck, EventKind, MocapError, MocapEvent
+from cfswarm.worker_process import die_with_parent, ignore_stop_signals
 
 logger = logging.getLogger(__name__)
 
@@ -108,20 +108,9 @@ class MocapConfig:
         return f"{self.type} at {self.host}" + (f":{port}" if port else "")
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """Ask Linux to kill this worker when its parent dies: it may be stuck in C++ with no way out."""
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-    if os.getppid() != parent_pid:  # the parent died before the request was made
-        os._exit(0)
-
-
 def _client_main(kind: str, client_config: dict[str, str], conn: Connection, parent_pid: int) -> None:
     """The worker process: connect, then forward every frame with its receipt time."""
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     ignore_stop_signals()
     # A garbled count in a datagram sends the C++ parser allocating without bound; fail fast instead.
     resource.setrlimit(resource.RLIMIT_AS, (CLIENT_MEMORY_LIMIT_BYTES, CLIENT_MEMORY_LIMIT_BYTES))

@@ -8,7 +8,6 @@ A source never blocks its caller: `poll()` returns at once, `wait(timeout_s)` at
 from __future__ import annotations
 
 import enum
-import signal
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -19,13 +18,6 @@ from cfswarm.mocap.frame import MocapFrame
 
 class MocapError(RuntimeError):
     """A mocap could not be used; the message names what is wrong and how to fix it."""
-
-
-def ignore_stop_signals() -> None:
-    """In a mocap worker or emulator process: a Ctrl-C, closed terminal or service manager signals the whole
-    process group, and the flight still needs mocap while it lands; the parent stops this process itself."""
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, signal.SIG_IGN)
 
 
 class EventKind(enum.Enum):

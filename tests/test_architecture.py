@@ -2,7 +2,8 @@
 the list, and every listed arrow is still in the code.
 
 A unit is a top-level package (`consensus`, `policy`, `mocap`, the `cfswarm` root) or, inside `deploy`, one
-subpackage (`deploy.station`) or top-level module (`deploy.config`); `deploy` alone is its `__init__`. The
+subpackage (`deploy.station`) or top-level module (`deploy.config`); `deploy` alone is its `__init__`. A module
+of the root package other than its `__init__` and `__main__` (`cfswarm.worker_process`) is a unit too. The
 list is the fenced `arrows` block of README.md's architecture section, one line per unit:
 `deploy.radio -> deploy.config, mocap`, or `consensus -> (none)`.
 """
@@ -26,6 +27,8 @@ PACKAGE_FOLDERS = {
     "deploy": "deploy",
 }
 SPLIT_PACKAGE = "deploy"
+ROOT_PACKAGE = "cfswarm"
+ROOT_FILES = ("__init__.py", "__main__.py")  # the root package's own unit; its other modules are units of their own
 ARROWS_BLOCK = re.compile(r"^```arrows\n(?P<body>.*?)^```", re.MULTILINE | re.DOTALL)
 
 
@@ -36,6 +39,8 @@ def module_file(module: str, root: Path = ROOT) -> Path | None:
         return None
     if len(parts) == 1:
         return root / "cfswarm"
+    if len(parts) == 2 and (root / ROOT_PACKAGE / f"{parts[1]}.py").is_file():
+        return root / ROOT_PACKAGE / f"{parts[1]}.py"
     if parts[1] not in PACKAGE_FOLDERS or parts[1] == "cfswarm":
         return None
     base = root / PACKAGE_FOLDERS[parts[1]]
@@ -54,6 +59,9 @@ def unit_of(module: str, root: Path = ROOT) -> str | None:
         return None
     if len(parts) == 1:
         return "cfswarm"
+    root_module = root / ROOT_PACKAGE / f"{parts[1]}.py"
+    if root_module.is_file():
+        return ROOT_PACKAGE if root_module.name in ROOT_FILES else f"{ROOT_PACKAGE}.{parts[1]}"
     if parts[1] not in PACKAGE_FOLDERS or parts[1] == "cfswarm":
         return None
     if parts[1] == SPLIT_PACKAGE and len(parts) > 2 and module_file(".".join(parts[:3]), root) is not None:
@@ -63,6 +71,8 @@ def unit_of(module: str, root: Path = ROOT) -> str | None:
 
 def unit_of_file(path: Path, root: Path = ROOT) -> str:
     parts = path.relative_to(root).parts
+    if parts[0] == ROOT_PACKAGE and len(parts) == 2 and parts[1] not in ROOT_FILES:
+        return f"{ROOT_PACKAGE}.{path.stem}"
     if parts[0] != SPLIT_PACKAGE:
         return parts[0]
     if len(parts) == 2:
@@ -163,11 +173,14 @@ def test_readme_arrows_match_the_imports():
 
 
 def test_the_layering_rule_holds():
-    """consensus imports no other cfswarm package, policy only consensus, mocap none; nobody imports deploy."""
+    """consensus imports no other cfswarm package, policy only consensus, mocap none; nobody imports deploy. The
+    root package's helper modules import nothing of cfswarm, and any package may import them."""
     arrows = import_arrows()
-    assert arrows["consensus"] == set()
-    assert arrows["policy"] <= {"consensus"}
-    assert arrows["mocap"] == set()
+    helpers = {unit for unit in arrows if unit.startswith(f"{ROOT_PACKAGE}.")}
+    assert all(arrows[helper] == set() for helper in helpers), {helper: arrows[helper] for helper in helpers}
+    assert arrows["consensus"] <= helpers
+    assert arrows["policy"] <= {"consensus"} | helpers
+    assert arrows["mocap"] <= helpers
     outside_deploy = {unit: targets for unit, targets in arrows.items() if unit in ("consensus", "policy", "mocap")}
     assert not any(t.startswith(SPLIT_PACKAGE) for targets in outside_deploy.values() for t in targets)
 
@@ -179,11 +192,13 @@ def test_the_layering_rule_holds():
 def tiny_repo(tmp_path: Path) -> Path:
     files = {
         "cfswarm/__init__.py": "",
+        "cfswarm/__main__.py": "from cfswarm.deploy import config\n",
+        "cfswarm/helper.py": "import os\n",
         "consensus/__init__.py": "from .gp import x\n",
         "consensus/gp.py": "import numpy\n",
         "policy/__init__.py": "",
         "policy/env.py": "from cfswarm.consensus.gp import x\n",
-        "mocap/__init__.py": "",
+        "mocap/__init__.py": "from cfswarm.helper import y\n",
         "deploy/__init__.py": "",
         "deploy/config.py": "from cfswarm.mocap import frame\n",
         "deploy/station/__init__.py": "",
@@ -197,10 +212,11 @@ def tiny_repo(tmp_path: Path) -> Path:
 
 def test_arrows_are_read_from_every_import_form(tiny_repo: Path):
     assert import_arrows(tiny_repo) == {
-        "cfswarm": set(),
+        "cfswarm": {"deploy.config"},
+        "cfswarm.helper": set(),
         "consensus": set(),
         "policy": {"consensus"},
-        "mocap": set(),
+        "mocap": {"cfswarm.helper"},
         "deploy": set(),
         "deploy.config": {"mocap"},
         "deploy.station": {"deploy.config", "policy"},

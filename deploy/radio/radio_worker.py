@@ -56,10 +56,9 @@ class WorkerSpec:
 
 
 def _worker_main(spec: WorkerSpec, conn: Connection, parent_pid: int) -> None:
-    from cfswarm.mocap.libmotioncapture_source import _die_with_parent
-    from cfswarm.mocap.source import ignore_stop_signals
+    from cfswarm.worker_process import die_with_parent, ignore_stop_signals
 
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     ignore_stop_signals()
     _Worker(spec, conn).run()
 
