@@ -19,19 +19,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from cfswarm.deploy.config import VehicleConfig, default_dry_run_config_path, load_config
-from cfswarm.deploy.radio.factory import VehicleSwarm
-from cfswarm.deploy.station.exit_codes import ExitCode
-from cfswarm.deploy.station.replay import replay
-from cfswarm.deploy.station.runner import fly, mocap_source
-from cfswarm.deploy.station.streaming import SetpointKind
-from cfswarm.deploy.station.virtual_lab import VirtualLab
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # hil_tests.virtual_flight, from a clone
+
+from cfswarm.deploy.config import VehicleConfig, default_dry_run_config_path, load_config  # noqa: E402
+from cfswarm.deploy.station.exit_codes import ExitCode  # noqa: E402
+from cfswarm.deploy.station.replay import replay  # noqa: E402
+from cfswarm.deploy.station.streaming import SetpointKind  # noqa: E402
+from hil_tests.virtual_flight import fly_virtual  # noqa: E402
 
 
 def swarm_config(agents: int, mission_s: float):
@@ -59,25 +60,10 @@ def swarm_config(agents: int, mission_s: float):
     return dataclasses.replace(cfg, vehicles=vehicles, mission=mission, safety=safety, workspace=workspace)
 
 
-def fly_virtual(cfg, log_path: Path | None, toc_cache: Path, on_tick, **options):
-    """One flight of `cfg` through the whole stack on a virtual lab (`options` go to `fly`); its summary, or
-    RuntimeError for a failed preflight."""
-    with VirtualLab(cfg) as lab:
-        source = mocap_source(lab.cfg)
-        try:
-            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
-                summary = fly(lab.cfg, swarm, source, "bench", log_path, show_view=False, on_tick=on_tick, **options)
-        finally:
-            source.close()
-    if not summary.preflight.passed:
-        raise RuntimeError(f"preflight failed: {summary.preflight.failures()}")
-    return summary
-
-
 def fly_once(cfg, record: bool, log_path: Path | None, toc_cache: Path) -> dict:
     stream_ms, plan_ms = [], []
 
-    def measure(output) -> None:
+    def measure(_lab, output) -> None:
         # Called right after the tick's streaming stage. A tick's t_ns is its frame's receipt time.
         done_ns = time.monotonic_ns()
         if any(s.kind is SetpointKind.VELOCITY for s in output.setpoints):
@@ -85,7 +71,9 @@ def fly_once(cfg, record: bool, log_path: Path | None, toc_cache: Path) -> dict:
         if output.policy_step is not None:
             plan_ms.append((output.t_ns - output.policy_step.started_ns) / 1e6)
 
-    summary = fly_virtual(cfg, log_path, toc_cache, measure, record=record)
+    summary, _ = fly_virtual(cfg, toc_cache, log_path, on_tick=measure, mode="bench", record=record)
+    if not summary.preflight.passed:
+        raise RuntimeError(f"preflight failed: {summary.preflight.failures()}")
     return {
         "p50": np.percentile(stream_ms, 50),
         "p99": np.percentile(stream_ms, 99),

@@ -13,6 +13,7 @@ state skip with the reason.
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -23,7 +24,7 @@ from typing import Callable, Iterator
 import pytest
 
 from cfswarm.deploy.config import ConfigError, FlightConfig, load_config
-from cfswarm.deploy.radio.base import LinkError, Telemetry
+from cfswarm.deploy.radio.base import LinkError, Telemetry, Vector3
 from cfswarm.deploy.radio.cflib_link import CflibLink, CflibLinkConfig, CflibSwarm
 
 HARDWARE_CONFIG_ENV = "CFSWARM_HARDWARE_CONFIG"
@@ -282,6 +283,17 @@ def _hold_for(link: CflibLink, duration_s: float, condition: Callable[[Telemetry
         time.sleep(0.02)
 
 
+def _take_off(link: CflibLink, height_m: float, duration_s: float = 1.2) -> tuple[Vector3, Vector3]:
+    """Arms, takes off `height_m` above where the Crazyflie stands and waits until it hovers there (within
+    5 cm, flying); returns where it started and where it hovers."""
+    start = _wait_until(link, lambda t: True, 2.0, "a position report").position
+    link.arm()
+    hover = (start[0], start[1], start[2] + height_m)
+    link.takeoff(hover[2], duration_s)
+    _wait_until(link, lambda t: math.dist(t.position, hover) < 0.05 and t.flying, 5.0, f"hover at {hover}")
+    return start, hover
+
+
 # Test modules are imported with --import-mode=importlib, so they cannot import this file: the helpers
 # reach them as fixtures.
 @pytest.fixture
@@ -294,3 +306,9 @@ def wait_until():
 def hold_for():
     """hold_for(link, duration_s, condition(telemetry), what)"""
     return _hold_for
+
+
+@pytest.fixture
+def take_off():
+    """take_off(link, height_m, duration_s=1.2) -> (start, hover)"""
+    return _take_off

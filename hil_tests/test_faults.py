@@ -23,14 +23,6 @@ def faults():
     return FaultConfig
 
 
-def take_off(link, wait_until, height=0.5):
-    start = wait_until(link, lambda t: True, 2.0, "a position report").position
-    link.arm()
-    link.takeoff(start[2] + height, 1.2)
-    wait_until(link, lambda t: abs(t.position[2] - start[2] - height) < 0.05 and t.flying, 5.0, "hover")
-    return start
-
-
 def test_latency_and_jitter_show_in_the_link_latency_and_replies_still_arrive(rig, link, wait_until):
     rig.truth(0).set_faults(faults()(uplink_latency_ms=15, downlink_latency_ms=15, downlink_jitter_ms=10))
     # cflib reports the p95 of its last 100 pings (10 per second): a second of delayed pings dominates it.
@@ -80,17 +72,17 @@ def test_reboot_resets_the_vehicle_and_the_backend_restores_telemetry_and_estima
     assert link.read_param("stabilizer.estimator") == "2", "the backend re-applies its estimator choice"
 
 
-def test_battery_sag_shows_in_the_battery_report(rig, link, wait_until):
+def test_battery_sag_shows_in_the_battery_report(rig, link, wait_until, take_off):
     nominal = wait_until(link, lambda t: t.battery_v is not None, 2.0, "a battery report").battery_v
     rig.truth(0).set_faults(faults()(battery_sag_v=0.5))
-    start = take_off(link, wait_until)
+    start, _hover = take_off(link, 0.5)
     sagged = wait_until(link, lambda t: t.battery_v < nominal - 0.3, 3.0, "battery sag under load").battery_v
     assert abs(sagged - rig.truth(0).battery_voltage) < 0.1
     link.land(1.2, height_m=start[2])
 
 
-def test_motor_failure_makes_the_vehicle_fall(rig, link, wait_until):
-    start = take_off(link, wait_until)
+def test_motor_failure_makes_the_vehicle_fall(rig, link, wait_until, take_off):
+    start, _hover = take_off(link, 0.5)
     rig.truth(0).set_faults(faults()(motor_failure=True))
     wait_until(link, lambda t: t.position[2] < start[2] + 0.05, 3.0, "the vehicle on the ground")
     assert rig.truth(0).true_position[2] < start[2] + 0.05

@@ -26,15 +26,6 @@ def distance(a, b) -> float:
     return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
 
 
-def take_off(link, wait_until, height=HEIGHT):
-    start = wait_until(link, lambda t: True, 2.0, "a position report").position
-    link.arm()
-    target = (start[0], start[1], start[2] + height)
-    link.takeoff(target[2], 1.5)
-    wait_until(link, lambda t: near(target, 0.05)(t) and t.flying, 5.0, f"hover at {target}")
-    return start, target
-
-
 def land(link, wait_until, start):
     link.land(1.5, height_m=start[2])
     wait_until(link, lambda t: t.position[2] < start[2] + 0.05 and t.flying is False, 6.0, "landed, motors off")
@@ -46,8 +37,8 @@ def test_arming(link, wait_until):
     assert not telemetry.locked and not telemetry.flying
 
 
-def test_high_level_takeoff_go_to_trajectory_and_land(link, rig, wait_until):
-    start, hover = take_off(link, wait_until)
+def test_high_level_takeoff_go_to_trajectory_and_land(link, rig, wait_until, take_off):
+    start, hover = take_off(link, HEIGHT, 1.5)
 
     waypoint = (hover[0] + 0.3, hover[1] + 0.2, hover[2] + 0.1)
     link.go_to(waypoint, 1.5)
@@ -82,8 +73,8 @@ def test_high_level_takeoff_go_to_trajectory_and_land(link, rig, wait_until):
         assert not rig.truth(0).is_flying
 
 
-def test_velocity_streaming_flight(link, wait_until, rig):
-    start, hover = take_off(link, wait_until)
+def test_velocity_streaming_flight(link, wait_until, rig, take_off):
+    start, hover = take_off(link, HEIGHT, 1.5)
     before = link.telemetry().position
     velocity = (0.3, -0.2, 0.0)
     speeds = []

@@ -14,7 +14,7 @@ from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.station.replay import replay
 from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.virtual_lab import VirtualLab
-from hil_tests.test_station_safety import short_config
+from hil_tests.virtual_flight import short_config
 
 pytestmark = pytest.mark.slow
 

@@ -34,21 +34,18 @@ def reports_of(link, manoeuvre: str, timeout_s: float = 3.0):
     return found
 
 
-def hover_after_streaming(link, wait_until, height=0.5):
+def hover_after_streaming(link, take_off, height=0.5):
     """In the air on streamed setpoints, as in a mission: the planner is stopped, the commander at CRTP priority."""
-    start = wait_until(link, lambda t: True, 2.0, "a position report").position
-    link.arm()
-    link.takeoff(start[2] + height, 1.0)
-    wait_until(link, lambda t: abs(t.position[2] - start[2] - height) < 0.05 and t.flying, 5.0, "hover")
+    start, _hover = take_off(link, height, 1.0)
     for _ in range(10):
         link.send_velocity((0.0, 0.0, 0.0))
         time.sleep(0.05)
     return start
 
 
-def test_a_landing_sent_while_every_packet_is_lost_still_lands_the_vehicle(rig, link, wait_until):
+def test_a_landing_sent_while_every_packet_is_lost_still_lands_the_vehicle(rig, link, wait_until, take_off):
     vehicle = rig.truth(0)
-    start = hover_after_streaming(link, wait_until)
+    start = hover_after_streaming(link, take_off)
     lossy(vehicle, LOSE_ALL)
     link.land(1.5, height_m=start[2])
     time.sleep(0.35)  # the first sends (notify-setpoint-stop and land, both unacknowledged) are all lost
@@ -63,9 +60,9 @@ def test_a_landing_sent_while_every_packet_is_lost_still_lands_the_vehicle(rig, 
     assert vehicle.true_position[2] < start[2] + 0.05
 
 
-def test_a_landing_that_never_gets_through_is_reported_not_confirmed(rig, link, wait_until):
+def test_a_landing_that_never_gets_through_is_reported_not_confirmed(rig, link, take_off):
     vehicle = rig.truth(0)
-    start = hover_after_streaming(link, wait_until)
+    start = hover_after_streaming(link, take_off)
     lossy(vehicle, LOSE_ALL)
     sends_before = link.manoeuvre_sends
     link.land(1.5, height_m=start[2])
@@ -89,9 +86,9 @@ def test_a_takeoff_whose_first_sends_are_lost_still_takes_off(rig, link, wait_un
     link.land(1.0, height_m=start[2])
 
 
-def test_a_stop_is_repeated_so_that_one_that_is_lost_still_stops_the_motors(rig, link, wait_until):
+def test_a_stop_is_repeated_so_that_one_that_is_lost_still_stops_the_motors(rig, link, wait_until, take_off):
     vehicle = rig.truth(0)
-    start = hover_after_streaming(link, wait_until)
+    start = hover_after_streaming(link, take_off)
     lossy(vehicle, LOSE_ALL)
     link.stop()
     time.sleep(0.12)  # the first stops are lost
@@ -102,8 +99,8 @@ def test_a_stop_is_repeated_so_that_one_that_is_lost_still_stops_the_motors(rig,
     assert vehicle.true_position[2] < start[2] + 0.05
 
 
-def test_a_streamed_setpoint_ends_the_repeats_of_a_manoeuvre(rig, link, wait_until):
-    hover_after_streaming(link, wait_until)
+def test_a_streamed_setpoint_ends_the_repeats_of_a_manoeuvre(rig, link, take_off):
+    hover_after_streaming(link, take_off)
     lossy(rig.truth(0), LOSE_ALL)
     link.land(1.5)
     sends = link.manoeuvre_sends

@@ -4,7 +4,6 @@ firmware that needs arming, a vehicle that does not lift off."""
 
 from __future__ import annotations
 
-import dataclasses
 
 import pytest
 
@@ -12,73 +11,40 @@ from cfswarm.deploy.config import default_dry_run_config_path, load_config
 from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.virtual_lab import VirtualLab
+from hil_tests.virtual_flight import fly_virtual, short_config
 
 pytestmark = pytest.mark.slow
 
 
-def short_config(duration_s: float = 2.0, **safety):
-    cfg = load_config(default_dry_run_config_path())
-    mission = dataclasses.replace(cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0, land_duration_s=1.0)
-    return dataclasses.replace(cfg, mission=mission, safety=dataclasses.replace(cfg.safety, **safety))
-
-
 def test_preflight_reboots_a_locked_crazyflie_when_confirmed_and_refuses_it_otherwise(toc_cache):
-    cfg = short_config()
+    cfg = short_config(2.0)
     asked = []
     with VirtualLab(cfg) as lab:
         locked = lab.swarm.crazyflies[1]
         locked.call_soon(lambda now: locked.supervisor.lock("emergency stop"))
         source = mocap_source(lab.cfg)
-        try:
+
+        def check(reboot: bool):
+            """`cfswarm check`'s preflight, answering the question to reboot the locked ones with `reboot`."""
+
+            def confirm(names: list[str]) -> bool:
+                asked.append(names)
+                return reboot
+
             with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
-                refused = fly(
-                    lab.cfg,
-                    swarm,
-                    source,
-                    "check",
-                    check_only=True,
-                    show_view=False,
-                    confirm_reboot=lambda names: asked.append(names) or False,
-                )
+                return fly(lab.cfg, swarm, source, "check", check_only=True, show_view=False, confirm_reboot=confirm)
+
+        try:
+            refused = check(reboot=False)
             assert not refused.preflight.passed and refused.preflight.locked_vehicles() == ["cf2"]
             assert locked.is_locked
             boots = locked.boot_time
-            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
-                summary = fly(
-                    lab.cfg,
-                    swarm,
-                    source,
-                    "check",
-                    check_only=True,
-                    show_view=False,
-                    confirm_reboot=lambda names: asked.append(names) or True,
-                )
+            summary = check(reboot=True)
         finally:
             source.close()
         assert asked == [["cf2"], ["cf2"]]
         assert summary.preflight.passed, summary.preflight.failures()
         assert not locked.is_locked and locked.boot_time > boots and locked.stats.nrf_commands == 2
-
-
-def fly_virtual(cfg, toc_cache, log_path=None, on_tick=None, lab_options=None):
-    """One flight on a fresh virtual lab; on_tick(lab, output) after every tick. Returns (summary, lab stats)."""
-    with VirtualLab(cfg, **(lab_options or {})) as lab:
-        source = mocap_source(lab.cfg)
-        try:
-            with VehicleSwarm(lab.cfg.vehicles, toc_cache, estop_watchdog=cfg.safety.estop_watchdog) as swarm:
-                summary = fly(
-                    lab.cfg,
-                    swarm,
-                    source,
-                    "test",
-                    log_path,
-                    show_view=False,
-                    record=log_path is not None,
-                    on_tick=None if on_tick is None else (lambda output: on_tick(lab, output)),
-                )
-        finally:
-            source.close()
-        return summary, lab
 
 
 def test_a_1_s_dropout_mid_flight_lands_that_vehicle_the_others_fly_on_and_the_log_replays(tmp_path, toc_cache):
@@ -101,7 +67,7 @@ def test_a_1_s_dropout_mid_flight_lands_that_vehicle_the_others_fly_on_and_the_l
         dropout["locked"] = dropout.get("locked", False) or lab.swarm.crazyflies[1].is_locked
         dropout["crashed"] = [cf.supervisor.crashed for cf in lab.swarm.crazyflies]
 
-    summary, _ = fly_virtual(short_config(duration_s=4.0), toc_cache, log_path, inject)
+    summary, _ = fly_virtual(short_config(duration_s=4.0), toc_cache, log_path, on_tick=inject)
     assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
     assert not dropout["locked"]  # the e-stop watchdog is not armed by default: the dropout cut nothing
     assert dropout["crashed"] == [False, False, False]  # each landed on its planner, none fell
@@ -129,7 +95,9 @@ def test_firmware_that_needs_arming_is_armed_and_flies_and_one_that_does_not_lif
             bits["cf2"] = lab.swarm.crazyflies[1].supervisor_bits
 
     faults = LabFaults(require_arming=frozenset({"cf2"}), link={"cf3": FaultConfig(motor_failure=True)})
-    summary, lab = fly_virtual(short_config(duration_s=1.5), toc_cache, log_path, watch, {"lab_faults": faults})
+    summary, lab = fly_virtual(
+        short_config(duration_s=1.5), toc_cache, log_path, on_tick=watch, lab_options={"lab_faults": faults}
+    )
     assert not bits["cf2"] & (1 << Bit.AUTO_ARM) and bits["cf2"] & (1 << Bit.ARMED)  # armed by the flight
     assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
     with FlightLog.open(log_path) as log:

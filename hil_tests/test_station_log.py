@@ -3,7 +3,6 @@ Crazyflies stop within about a second, its log is recovered and replays), damage
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import logging
@@ -15,13 +14,12 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from cfswarm.deploy.config import config_to_dict, default_dry_run_config_path, load_config
-from cfswarm.deploy.radio.factory import VehicleSwarm
+from cfswarm.deploy.config import config_to_dict
 from cfswarm.deploy.recording.recover import recover_log
 from cfswarm.deploy.station import replay as replay_module
 from cfswarm.deploy.station.replay import ReplayError, replay
-from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.virtual_lab import VirtualLab
+from hil_tests.virtual_flight import fly_virtual, short_config
 
 pytestmark = pytest.mark.slow
 
@@ -44,14 +42,6 @@ with VehicleSwarm(cfg.vehicles, sys.argv[3], estop_watchdog=cfg.safety.estop_wat
 """
 
 
-def short_config(duration_s: float):
-    cfg = load_config(default_dry_run_config_path())
-    return dataclasses.replace(
-        cfg,
-        mission=dataclasses.replace(cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0, land_duration_s=1.0),
-    )
-
-
 def digest(path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -59,13 +49,7 @@ def digest(path) -> str:
 @pytest.fixture(scope="module")
 def flight_log(tmp_path_factory, toc_cache):
     path = tmp_path_factory.mktemp("flight") / "flight.mcap"
-    with VirtualLab(short_config(2.0)) as lab:
-        source = mocap_source(lab.cfg)
-        try:
-            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
-                summary = fly(lab.cfg, swarm, source, "test", path, show_view=False)
-        finally:
-            source.close()
+    summary, _ = fly_virtual(short_config(2.0), toc_cache, path)
     assert summary.ok, summary.events
     return path
 
@@ -117,8 +101,8 @@ def test_a_damaged_log_is_refused_clearly_and_left_as_it_was(flight_log, tmp_pat
 def test_killed_station_stops_every_crazyflie_within_a_second_and_its_log_is_recovered(tmp_path, toc_cache, caplog):
     caplog.set_level(logging.WARNING, logger="cfswarm.deploy.virtual")
     log_path = tmp_path / "killed.mcap"
-    cfg = short_config(6.0)  # the watchdog is opt-in (docs/lab-path.md §3): this flight arms it, as its lab would
-    with VirtualLab(dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, estop_watchdog=True))) as lab:
+    cfg = short_config(6.0, estop_watchdog=True)  # opt-in (docs/lab-path.md §3): this flight arms it, as its lab would
+    with VirtualLab(cfg) as lab:
         config_file = tmp_path / "config.json"
         config_file.write_text(json.dumps(config_to_dict(lab.cfg)))
         child = subprocess.Popen(

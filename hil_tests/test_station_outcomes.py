@@ -11,7 +11,6 @@ policy whose every step fails."""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import os
 import re
@@ -26,27 +25,43 @@ from pathlib import Path
 import pytest
 
 from cfswarm.deploy.commands._flight import print_summary
-from cfswarm.deploy.config import default_dry_run_config_path, load_config
+from cfswarm.deploy.config import default_dry_run_config_path
 from cfswarm.deploy.fault_campaign import alive, descendants, udp_ports
-from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.recording import topics
 from cfswarm.deploy.recording.reader import FlightLog
 from cfswarm.deploy.station.exit_codes import ExitCode
 from cfswarm.deploy.station.replay import replay
-from cfswarm.deploy.station.runner import fly, mocap_source
-from cfswarm.deploy.station.virtual_lab import VirtualLab
 from cfswarm.mocap import natnet
 from cfswarm.mocap.emulator import free_udp_port
 from cfswarm.mocap.frame import BodyPose
 from cfswarm.policy.env import EnvConfig
+from hil_tests.virtual_flight import fly_virtual, short_config
 
 pytestmark = pytest.mark.slow
 
 
+TAKEOFF_S = LAND_S = 1.0  # the flights' takeoff and landing: what they check needs no longer ones
+IN_MISSION_S = TAKEOFF_S + 0.5 + 1.5  # from the log's creation (at takeoff): settled, 1.5 s into the mission
+
+
+def short_config_file(tmp_path: Path, duration_s: float) -> Path:
+    """The dry-run's configuration with a `duration_s` mission and the short takeoff and landing."""
+    path = tmp_path / "short.toml"
+    path.write_text(
+        default_dry_run_config_path()
+        .read_text()
+        .replace("duration_s = 20.0", f"duration_s = {duration_s}")
+        .replace("seed = 42", f"seed = 42\ntakeoff_duration_s = {TAKEOFF_S}\nland_duration_s = {LAND_S}")
+    )
+    assert f"duration_s = {duration_s}" in path.read_text() and f"land_duration_s = {LAND_S}" in path.read_text()
+    return path
+
+
 def start_dry_run(log: Path, *extra: str) -> subprocess.Popen:
     # Its own session, as a terminal's job is its own process group: killpg reaches its children too.
+    config = short_config_file(log.parent, 30.0)
     return subprocess.Popen(
-        [sys.executable, "-m", "cfswarm", "dry-run", "--duration", "30", "--no-view", "--log", str(log), *extra],
+        [sys.executable, "-m", "cfswarm", "dry-run", str(config), "--no-view", "--log", str(log), *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -78,7 +93,7 @@ def fly_and_signal(tmp_path: Path, signals: list[int], to_group: bool = False, b
             wait_for(lambda: descendants(process.pid), 60, "the virtual lab's first child process", process)
         else:
             wait_for(log.exists, 90, "the flight log (written from takeoff on)", process)
-            time.sleep(5.0)  # past the takeoff (3 s and 0.5 s settling): flying the mission
+            time.sleep(IN_MISSION_S)
         segments, children = shared_memory_of(process.pid), descendants(process.pid)
         for signum in signals:
             (os.killpg if to_group else os.kill)(process.pid, signum)
@@ -137,20 +152,11 @@ def cfswarm(*args, **popen) -> subprocess.Popen:
     )
 
 
-def short_config_file(tmp_path: Path, duration_s: float) -> Path:
-    path = tmp_path / "short.toml"
-    path.write_text(
-        default_dry_run_config_path().read_text().replace("duration_s = 20.0", f"duration_s = {duration_s}")
-    )
-    assert f"duration_s = {duration_s}" in path.read_text()
-    return path
-
-
 def test_garbage_on_the_mocap_data_port_lands_everyone_early_and_says_why(tmp_path):
     log = tmp_path / "stale.mcap"
-    flight = cfswarm("dry-run", "--duration", "8", "--no-view", "--log", log)
+    flight = cfswarm("dry-run", short_config_file(tmp_path, 8.0), "--no-view", "--log", log)
     wait_for(log.exists, 90, "the flight log", flight)
-    time.sleep(4.5)  # in the mission
+    time.sleep(IN_MISSION_S)
     # A frame whose rigid-body count is absurd: the client's parser runs out of its memory limit and its
     # worker dies, again and again while the garbage lasts, so no frame reaches the station.
     good = natnet.frame_of_data(5, [(1, BodyPose((9.0, 9.0, 9.0)))], 0.0, 0)
@@ -183,7 +189,7 @@ def test_a_link_lost_in_flight_is_exit_6_and_names_the_dropped_vehicle(tmp_path)
         log = tmp_path / "lost.mcap"
         flight = cfswarm("fly", lab_config, "--no-view", "--yes", "--log", log)
         wait_for(log.exists, 90, "the flight log", flight)
-        time.sleep(4.5)
+        time.sleep(IN_MISSION_S)
         lab.stdin.write("cf2 outage=1\n")
         lab.stdin.flush()
         out, err = flight.communicate(timeout=120)
@@ -228,25 +234,7 @@ class Failing:
 
 
 def test_a_policy_whose_every_step_fails_is_exit_8_not_success(tmp_path, toc_cache, capsys):
-    cfg = load_config(default_dry_run_config_path())
-    cfg = dataclasses.replace(
-        cfg, mission=dataclasses.replace(cfg.mission, duration_s=1.0, takeoff_duration_s=1.0, land_duration_s=1.0)
-    )
-    with VirtualLab(cfg) as lab:
-        source = mocap_source(lab.cfg)
-        try:
-            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
-                summary = fly(
-                    lab.cfg,
-                    swarm,
-                    source,
-                    "test",
-                    tmp_path / "failing.mcap",
-                    show_view=False,
-                    policy=(Failing(), EnvConfig()),
-                )
-        finally:
-            source.close()
+    summary, _ = fly_virtual(short_config(1.0), toc_cache, tmp_path / "failing.mcap", policy=(Failing(), EnvConfig()))
     assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
     assert summary.outcome.failed_steps == summary.policy_steps > 0
     assert print_summary(summary) == ExitCode.POLICY_FAILED

@@ -7,7 +7,6 @@ the real recorder; faults come from the virtual swarm (link outage, battery sag,
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import signal
 import time
@@ -15,53 +14,14 @@ import time
 import numpy as np
 import pytest
 
-from cfswarm.deploy.config import default_dry_run_config_path, load_config
-from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.recording import topics
 from cfswarm.deploy.recording.reader import FlightLog
 from cfswarm.deploy.station.replay import replay
-from cfswarm.deploy.station.runner import fly, make_policy, mocap_source
-from cfswarm.deploy.station.virtual_lab import VirtualLab
+from cfswarm.deploy.station.runner import make_policy
 from cfswarm.deploy.virtual import FaultConfig
+from hil_tests.virtual_flight import events_of, fly_virtual, short_config
 
 pytestmark = pytest.mark.slow
-
-
-def short_config(duration_s: float = 3.0, land_duration_s: float = 1.0, **safety):
-    cfg = load_config(default_dry_run_config_path())
-    mission = dataclasses.replace(
-        cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0, land_duration_s=land_duration_s
-    )
-    return dataclasses.replace(cfg, mission=mission, safety=dataclasses.replace(cfg.safety, **safety))
-
-
-def fly_virtual(cfg, log_path, toc_cache, on_tick=None, policy=None, start_positions=None, after=None):
-    """One flight on a fresh virtual lab; on_tick(lab, output) runs after every tick (fault injection),
-    after(lab) once the flight is over, before the lab shuts down."""
-    with VirtualLab(cfg, start_positions=start_positions) as lab:
-        source = mocap_source(lab.cfg)
-        try:
-            with VehicleSwarm(lab.cfg.vehicles, toc_cache, estop_watchdog=cfg.safety.estop_watchdog) as swarm:
-                summary = fly(
-                    lab.cfg,
-                    swarm,
-                    source,
-                    "test",
-                    log_path,
-                    show_view=False,
-                    policy=policy,
-                    on_tick=None if on_tick is None else (lambda output: on_tick(lab, output)),
-                )
-        finally:
-            source.close()
-        if after is not None:
-            after(lab)
-    return summary
-
-
-def events_of(log_path) -> list[str]:
-    with FlightLog.open(log_path) as log:
-        return [m.data.message for m in log.messages([topics.EVENTS])]
 
 
 def at_step(output, step: int) -> bool:
@@ -81,7 +41,9 @@ def test_stale_mocap_lands_and_leaves_the_graph_lost_link_is_dropped_and_its_wat
         if "t" in outage and "locked_after_s" not in outage and lab.swarm.crazyflies[1].is_locked:
             outage["locked_after_s"] = time.monotonic() - outage["t"]
 
-    summary = fly_virtual(short_config(estop_watchdog=True, link_give_up_s=1.0), log_path, toc_cache, inject)
+    summary, _ = fly_virtual(
+        short_config(3.0, estop_watchdog=True, link_give_up_s=1.0), toc_cache, log_path, on_tick=inject
+    )
     assert summary.final_modes == {"cf1": "landed", "cf2": "dropped", "cf3": "landed"}, summary.events
     events = events_of(log_path)
     assert "cf1: mission -> landing (mocap stale)" in events
@@ -120,7 +82,7 @@ class NaNOnce:
 
 
 def test_critical_battery_and_geofence_breach_land_and_a_nan_action_hovers(tmp_path, toc_cache):
-    cfg = short_config(geofence_min_m=(-2.0, -2.0, 0.0), geofence_max_m=(2.0, 2.0, 1.8))
+    cfg = short_config(3.0, geofence_min_m=(-2.0, -2.0, 0.0), geofence_max_m=(2.0, 2.0, 1.8))
     policy, environment = make_policy(cfg, 0)
     log_path = tmp_path / "battery_fence_nan.mcap"
     starts = [(-1.0, -1.0, 0.0), (1.85, 0.0, 0.0), (-1.0, 1.0, 0.0)]
@@ -130,8 +92,13 @@ def test_critical_battery_and_geofence_breach_land_and_a_nan_action_hovers(tmp_p
             lab.swarm.set_faults(FaultConfig(battery_sag_v=1.2), index=0)
             lab.swarm.physics.velocity[1, 0] += 3.0  # a gust towards the fence at x = 2 m
 
-    summary = fly_virtual(
-        cfg, log_path, toc_cache, inject, policy=(NaNOnce(policy, 2, 4), environment), start_positions=starts
+    summary, _ = fly_virtual(
+        cfg,
+        toc_cache,
+        log_path,
+        on_tick=inject,
+        lab_options={"start_positions": starts},
+        policy=(NaNOnce(policy, 2, 4), environment),
     )
     assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
     events = events_of(log_path)
@@ -167,8 +134,8 @@ def test_ctrl_c_lands_everyone_and_a_second_stops_the_motors_and_replay_reproduc
         pressed["flying"] = [cf.is_flying for cf in lab.swarm.crazyflies]
 
     # A slow landing, so that the second Ctrl-C surely comes while they are still well up in the air.
-    summary = fly_virtual(
-        short_config(duration_s=4.0, land_duration_s=3.0), log_path, toc_cache, press, after=motors_off
+    summary, _ = fly_virtual(
+        short_config(duration_s=4.0, land_duration_s=3.0), toc_cache, log_path, on_tick=press, after=motors_off
     )
     assert summary.final_modes == {"cf1": "stopped", "cf2": "stopped", "cf3": "stopped"}, summary.events
     events = events_of(log_path)
@@ -203,7 +170,9 @@ def test_the_separation_filter_keeps_two_agents_driven_at_each_other_apart(tmp_p
     cfg = short_config(duration_s=3.0, min_separation_m=0.6)
     log_path = tmp_path / "separation.mcap"
     starts = [(-0.5, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 1.5, 0.0)]
-    summary = fly_virtual(cfg, log_path, toc_cache, policy=(Collide(), EnvConfig()), start_positions=starts)
+    summary, _ = fly_virtual(
+        cfg, toc_cache, log_path, lab_options={"start_positions": starts}, policy=(Collide(), EnvConfig())
+    )
     assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
     with FlightLog.open(log_path) as log:
         tracker = [m.data["agents"] for m in log.messages([topics.TRACKER])]

@@ -17,7 +17,7 @@ from cfswarm.deploy.recording.reader import FlightLog
 from cfswarm.deploy.station.replay import replay
 from cfswarm.deploy.trajectory_file import load_trajectory
 from cfswarm.deploy.virtual import FaultConfig
-from hil_tests.test_station_safety import events_of, fly_virtual, short_config
+from hil_tests.virtual_flight import events_of, fly_virtual, short_config
 
 pytestmark = pytest.mark.slow
 
@@ -62,7 +62,7 @@ def test_two_crazyflies_fly_the_uploaded_circle_and_the_log_replays_bit_for_bit(
     cfg = circle_config()
     log = tmp_path / "circle.mcap"
     sampler = PathSampler(cfg)
-    summary = fly_virtual(cfg, log, toc_cache, sampler, start_positions=STARTS)
+    summary, _ = fly_virtual(cfg, toc_cache, log, on_tick=sampler, lab_options={"start_positions": STARTS})
     assert summary.ok, summary.events
     assert summary.final_modes == {"cf1": "landed", "cf2": "landed"}
     for agent in (0, 1):
@@ -95,12 +95,12 @@ def test_a_critical_battery_lands_its_vehicle_out_of_the_trajectory(tmp_path, to
             lab.swarm.set_faults(FaultConfig(battery_sag_v=1.2), index=0)
 
     heights: dict[str, list[float]] = {"cf1": [], "cf2": []}
-    summary = fly_virtual(
+    summary, _ = fly_virtual(
         cfg,
-        log,
         toc_cache,
-        inject,
-        start_positions=STARTS,
+        log,
+        on_tick=inject,
+        lab_options={"start_positions": STARTS},
         after=lambda lab: heights.update(
             {name: [cf.true_position[2]] for name, cf in zip(("cf1", "cf2"), lab.swarm.crazyflies)}
         ),

@@ -26,15 +26,6 @@ pytestmark = [pytest.mark.hardware, pytest.mark.destructive]  # flies the lab's 
 HEIGHT = 0.4
 
 
-def take_off(link, wait_until):
-    start = wait_until(link, lambda t: True, 2.0, "a position report").position
-    link.arm()
-    hover = (start[0], start[1], start[2] + HEIGHT)
-    link.takeoff(hover[2], 1.2)
-    wait_until(link, lambda t: abs(t.position[2] - hover[2]) < 0.05 and t.flying, 5.0, f"hover at {hover}")
-    return start, hover
-
-
 def record(link, duration_s):
     """(seconds since call, telemetry) at 50 Hz, from the log."""
     began = time.monotonic()
@@ -49,8 +40,8 @@ def at(samples, t):
     return min(samples, key=lambda sample: abs(sample[0] - t))[1]
 
 
-def test_setpoint_watchdog_levels_out_after_500_ms_and_locks_after_2000_ms(link, wait_until):
-    start, hover = take_off(link, wait_until)
+def test_setpoint_watchdog_levels_out_after_500_ms_and_locks_after_2000_ms(link, wait_until, take_off):
+    start, hover = take_off(link, HEIGHT)
     target = (hover[0] + 3.0, hover[1], hover[2])  # far enough that tracking would keep accelerating
     with PeriodicSender([PeriodicTask("position", 0.02, lambda: link.send_position(target))]):
         time.sleep(0.3)
@@ -69,8 +60,8 @@ def test_setpoint_watchdog_levels_out_after_500_ms_and_locks_after_2000_ms(link,
     wait_until(link, lambda t: t.position[2] < start[2] + 0.05 and not t.flying, 3.0, "fallen to the ground")
 
 
-def test_emergency_stop_latches(link, rig, wait_until, hold_for, link_config):
-    start, _hover = take_off(link, wait_until)
+def test_emergency_stop_latches(link, rig, wait_until, hold_for, link_config, take_off):
+    start, _hover = take_off(link, HEIGHT)
     link.emergency_stop()
     wait_until(link, lambda t: t.locked, 1.0, "locked after the emergency stop")
     wait_until(link, lambda t: t.position[2] < start[2] + 0.05 and not t.flying, 3.0, "fallen to the ground")
@@ -90,12 +81,12 @@ def test_emergency_stop_latches(link, rig, wait_until, hold_for, link_config):
 
 
 def test_keep_alive_watchdog_stops_a_vehicle_whose_ground_station_went_quiet(
-    rig, swarm_factory, link_config, wait_until, hold_for
+    rig, swarm_factory, link_config, wait_until, hold_for, take_off
 ):
     swarm = swarm_factory(rig, config=dataclasses.replace(link_config, estop_watchdog=True))
     swarm.reset_estimators(timeout_s=15.0)
     link = swarm[0]
-    start, _hover = take_off(link, wait_until)
+    start, _hover = take_off(link, HEIGHT)
     # The station's heartbeat stalls for 0.7 s at a time (a slow tick): the keeper's keep-alives hold.
     with PeriodicSender([PeriodicTask("station heartbeat", 0.7, link.keep_alive)]):
         hold_for(link, 2.5, lambda t: t.flying and not t.locked, "flight while the station is slow but alive")

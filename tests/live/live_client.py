@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import json
 import socket
 import struct
@@ -16,11 +15,8 @@ from pathlib import Path
 
 import websockets
 
-from cfswarm.deploy.config import default_dry_run_config_path, load_config
-from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.recording.live import LiveViewOptions
-from cfswarm.deploy.station.runner import fly, mocap_source
-from cfswarm.deploy.station.virtual_lab import VirtualLab
+from hil_tests.virtual_flight import fly_virtual, short_config
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 1  # binary opcode: u8 op, u32 subscription id, u64 log time, payload
@@ -32,14 +28,6 @@ def free_tcp_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
-
-
-def short_config(duration_s: float):
-    cfg = load_config(default_dry_run_config_path())
-    return dataclasses.replace(
-        cfg,
-        mission=dataclasses.replace(cfg.mission, duration_s=duration_s, takeoff_duration_s=1.0, land_duration_s=1.0),
-    )
 
 
 @dataclass
@@ -187,23 +175,14 @@ def fly_with_live_view(
     for watcher in watchers.values():
         watcher.start()
     tick_times: list[int] = []
-    with VirtualLab(short_config(duration_s)) as lab:
-        source = mocap_source(lab.cfg)
-        try:
-            with VehicleSwarm(lab.cfg.vehicles, toc_cache) as swarm:
-                summary = fly(
-                    lab.cfg,
-                    swarm,
-                    source,
-                    "test",
-                    path,
-                    show_view=False,
-                    on_tick=lambda output: tick_times.append(output.t_ns),
-                    live=live,
-                    **fly_options,
-                )
-        finally:
-            source.close()
+    summary, _ = fly_virtual(
+        short_config(duration_s),
+        toc_cache,
+        path,
+        on_tick=lambda _lab, output: tick_times.append(output.t_ns),
+        live=live,
+        **fly_options,
+    )
     ended = time.monotonic()
     for watcher in watchers.values():
         watcher.stop()
