@@ -14,9 +14,11 @@ import re
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
+import tomli_w
 
 from cfswarm.deploy.recording import topics
 from cfswarm.deploy.recording.reader import FlightLog
@@ -29,7 +31,8 @@ LAB_CONFIG = Path(__file__).resolve().parents[1] / "deploy/configs/lab_a3t3o2.to
 FLIGHTS = 10
 SWAPPED_BEFORE = 4  # the attempt before this flight runs with cf1's and cf2's bodies swapped
 DROPOUT_IN = 7  # the flight in which cf3's link drops for 1 s
-MISSION_S = 3.0
+MISSION_S = 3.0  # the dropout flight's: cf3's link drops 1 s into it, for 1 s, and the others fly on to its end
+SHORT_MISSION_S = 1.0  # every other flight's: its preflight, arming and landing need no longer a mission
 TAKEOFF_S, LAND_S = 1.5, 2.0  # a 1 m descent in 1 s hits the floor hard enough for the firmware to call it a crash
 
 
@@ -41,6 +44,14 @@ def session_config(tmp_path: Path) -> Path:
     text = text.replace("mocap_stale_s = 0.25", "mocap_stale_s = 1.0")
     config.write_text(text)
     return config
+
+
+def with_mission_s(config: Path, duration_s: float, out: Path) -> Path:
+    """`config` with a mission of `duration_s` (the lab's written configuration: nothing else changed)."""
+    document = tomllib.loads(config.read_text())
+    document["mission"]["duration_s"] = duration_s
+    out.write_text(tomli_w.dumps(document))
+    return out
 
 
 def events(log: Path) -> list[tuple[str, str]]:
@@ -84,11 +95,12 @@ def fly_with_dropout(lab: VirtualLabProcess, log: Path) -> subprocess.CompletedP
 def test_ten_flights_in_a_row_against_one_virtual_lab(tmp_path):
     config = session_config(tmp_path)
     with VirtualLabProcess(config, tmp_path / "virtual.toml", "--require-arming", "cf2") as lab:
+        short = with_mission_s(lab.out, SHORT_MISSION_S, tmp_path / "short.toml")
         logs = []
         for n in range(1, FLIGHTS + 1):
             if n == SWAPPED_BEFORE:
                 lab.command("swap cf1 cf2")
-                refused = cfswarm("fly", lab.out, "--yes", "--no-view", "--log", tmp_path / "refused.mcap")
+                refused = cfswarm("fly", short, "--yes", "--no-view", "--log", tmp_path / "refused.mcap")
                 lab.command("swap cf1 cf2")  # the names fixed in the mocap
                 assert refused.returncode == ExitCode.PREFLIGHT_REFUSED, refused.stdout + refused.stderr
                 assert re.search(
@@ -99,7 +111,7 @@ def test_ten_flights_in_a_row_against_one_virtual_lab(tmp_path):
             if n == DROPOUT_IN:
                 flown = fly_with_dropout(lab, log)
             else:
-                flown = cfswarm("fly", lab.out, "--yes", "--no-view", "--log", log)
+                flown = cfswarm("fly", short, "--yes", "--no-view", "--log", log)
             output = flown.stdout + flown.stderr
             assert "preflight passed" in output and "taking off" in output, output
             assert log.is_file(), output
