@@ -14,12 +14,16 @@ and of the driver, rounds with an exclusion. The graph is the policy's: d_comm 2
 weights. The machine is shared: note `uptime` with the figures and compare the ratio to in-process.
 `--against REV` runs REV's version of this bench on REV's code and this one on the working tree, alternating
 `--repeats` times in fresh processes, and prints the medians side by side (docs/distribution.md §7).
+`--flight N` instead flies `cfswarm dry-run --distributed`'s mission scaled to N vehicles through the real stack
+(one agent process each) and reports its policy steps against their period, missing replies and the replay.
 Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh] [--against REV --repeats 2]
+       python bench/bench_distributed.py --flight 49 [--mission-s 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -132,7 +136,97 @@ def agent_main(index: int, n: int, prefix: str, key_file: Path, hub: str, mesh: 
             bus.put("action", trigger.step, 0, json.dumps({"excluded": sum(len(r.excluded) for r in records)}).encode())
 
 
+# -- a distributed dry-run flight at N vehicles ------------------------------------------------------------------
+def flight(n: int, mission_s: float, folder: Path) -> None:
+    """`cfswarm dry-run --distributed`'s flight with n vehicles (bench_scale's scaled mission, 17 per radio) through
+    the real stack (one agent process each, the launcher's loopback [distribution]), the recorder on; prints the
+    policy steps run of those scheduled, start -> apply against the step period, the steps with an agent's
+    reply missing, and `cfswarm replay --verify`'s verdict. The agents log each round's exclusions (stderr)."""
+    root = Path(__file__).resolve().parents[1]
+    sys.path[:0] = [str(root / "bench"), str(root)]
+    from bench_scale import scale_config
+    from cfswarm.deploy.agent.launcher import local_agents
+    from cfswarm.deploy.commands._flight import summarise
+    from cfswarm.deploy.radio.factory import VehicleSwarm
+    from cfswarm.deploy.recording.reader import FlightLog
+    from cfswarm.deploy.station.runner import fly, mocap_source
+    from cfswarm.deploy.station.virtual_lab import VirtualLab
+
+    cfg = scale_config(n, -(-n // 17), "broadcast", mission_s, "crazyradio-pa")  # bench_scale's 49x3
+    plan_ms: list[float] = []
+
+    def measure(output) -> None:
+        if output.policy_step is not None:
+            plan_ms.append((output.t_ns - output.policy_step.started_ns) / 1e6)
+
+    log = folder / f"flight-{n}.mcap"
+    started = time.perf_counter()
+    # The agents first, as `cfswarm dry-run --distributed` starts them, but the virtual lab only once they have
+    # started up: 49 processes importing at once on 2 cores kept the lab's NatNet emulator from starting and the
+    # radios from connecting within their 30 s (what the dry-run itself does at 49 here).
+    with local_agents(cfg, root) as (agents_cfg, processes):
+        settled_s = wait_until_idle([p.pid for p in processes.values()], 240.0)
+        print(f"N={n}: the agent processes started up in {settled_s:.0f} s")
+        with VirtualLab(cfg) as lab:
+            source = mocap_source(lab.cfg)
+            try:
+                with VehicleSwarm(lab.cfg.vehicles, folder / "toc", estop_watchdog=cfg.safety.estop_watchdog) as swarm:
+                    flight_cfg = dataclasses.replace(lab.cfg, distribution=agents_cfg.distribution)
+                    summary = fly(flight_cfg, swarm, source, "bench", log, show_view=False, on_tick=measure)
+            finally:
+                source.close()
+    print(f"N={n}: flight of {time.perf_counter() - started:.0f} s (agents' start-up included)")
+    _code, lines = summarise(summary)
+    print("\n".join(f"  {line}" for line in lines))
+    if not plan_ms:
+        return
+    with FlightLog.open(log) as flight_log:
+        missing_steps = sum(
+            any(agent.get("missing") for agent in message.data["agents"].values())
+            for message in flight_log.messages(["/gp/state"])
+        )
+    period_ms = 1e3 * cfg.workspace.policy_step_s
+    done = subprocess.run(
+        [str(Path(sys.executable).with_name("cfswarm")), "replay", str(log), "--verify"], capture_output=True, text=True
+    )
+    verdict = next((line.strip() for line in done.stdout.splitlines() if "bit-identical" in line), "")
+    landed = sum(vehicle.describe().startswith("landed (mission complete") for vehicle in summary.outcome.vehicles)
+    print(
+        f"  policy steps {summary.policy_steps}/{cfg.policy_steps}, start -> apply p50 {np.percentile(plan_ms, 50):.0f} "
+        f"ms p99 {np.percentile(plan_ms, 99):.0f} ms (period {period_ms:.0f} ms); steps with a missing reply "
+        f"{missing_steps}; {landed}/{n} landed at the mission's end; "
+        f"replay --verify exit {done.returncode}: {verdict or done.stdout.strip()[-300:]}"
+    )
+
+
+def wait_until_idle(pids: list[int], timeout_s: float) -> float:
+    """Seconds until the processes' summed CPU time grows by less than a fifth of a core a second (they have
+    imported and set up, and wait for the station), or timeout_s."""
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def cpu_s() -> float:
+        total = 0
+        for pid in pids:
+            try:
+                fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+                total += int(fields[11]) + int(fields[12])  # utime, stime
+            except (OSError, IndexError, ValueError):
+                continue  # gone: the flight will say so
+        return total / tick
+
+    started = time.monotonic()
+    last = cpu_s()
+    while time.monotonic() - started < timeout_s:
+        time.sleep(1.0)
+        now = cpu_s()
+        if now - last < 0.2:
+            break
+        last = now
+    return time.monotonic() - started
+
+
 # -- against an earlier commit ---------------------------------------------------------------------------------
+_RECEIVE = re.compile(r"receive N=(\d+) degree \d+: ([\d.]+) us")
 _ROW = re.compile(r"N=\s*(\d+) .*round p50\s+([\d.]+) ms p99\s+([\d.]+) ms \| in-process p50\s+([\d.]+) ms")
 
 
@@ -143,6 +237,7 @@ def compare(args: argparse.Namespace) -> None:
     from bench_policy_step import REPO, export_tree
 
     rows: dict[str, dict[int, list[tuple[float, float, float]]]] = {args.against: {}, "working tree": {}}
+    receive: dict[str, dict[int, list[float]]] = {args.against: {}, "working tree": {}}
     with tempfile.TemporaryDirectory() as folder:
         export_tree(args.against, Path(folder))
         old_script = Path(folder) / "bench_distributed.py"
@@ -169,16 +264,32 @@ def compare(args: argparse.Namespace) -> None:
                         rows[side].setdefault(int(n), []).append((float(p50), float(p99), float(local)))
                 if done.returncode:
                     print(f"[{side}] failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
-    print(f"| N | {args.against} p50 / p99 (in-process p50) | working tree p50 / p99 (in-process p50) | p50 ratio |")
-    print("|---|---|---|---|")
+                # the receive path alone, by this script's --receive on either side's code
+                done = subprocess.run(
+                    [sys.executable, str(Path(__file__).resolve()), "--receive", "--agents", *map(str, args.agents)],
+                    capture_output=True,
+                    text=True,
+                    env=env,
+                )
+                for line in done.stdout.splitlines():
+                    print(f"[{side}] {line}")
+                    match = _RECEIVE.search(line)
+                    if match:
+                        receive[side].setdefault(int(match.group(1)), []).append(float(match.group(2)))
+    print(
+        f"| N | {args.against} p50 / p99 (in-process p50) | working tree p50 / p99 (in-process p50) | p50 ratio "
+        f"| receive path {args.against} / working tree (CPU a round) |"
+    )
+    print("|---|---|---|---|---|")
     for n in args.agents:
         before, after = rows[args.against].get(n), rows["working tree"].get(n)
+        old_us, new_us = (float(np.median(receive[side].get(n, [np.nan]))) for side in receive)
         if not (before and after):
             continue
         b, a = (np.median(np.array(r), axis=0) for r in (before, after))
         print(
             f"| {n} | {b[0]:.1f} / {b[1]:.1f} ms ({b[2]:.1f}) | {a[0]:.1f} / {a[1]:.1f} ms ({a[2]:.1f}) "
-            f"| {b[0] / a[0]:.2f}x |"
+            f"| {b[0] / a[0]:.2f}x | {old_us:.0f} / {new_us:.0f} us ({old_us / new_us:.2f}x) |"
         )
 
 
@@ -204,6 +315,23 @@ def in_process_round_ms(n: int, rounds: int) -> np.ndarray:
             node.merge(transport.receive(row.keys()), row)
         times.append((time.perf_counter() - start) * 1e3)
     return np.array(times)
+
+
+def receive_us(n: int, repeats: int = 5, calls: int = 40) -> tuple[int, float]:
+    """Agent 0's receive path of one round, alone: GPNode.merge of its neighbours' wire-form states (decode,
+    validate, merge), thread CPU time per round in us, the median of `repeats` runs of `calls` rounds; and how
+    many neighbours. Only the public API (node.merge of bytes), so it runs on an earlier commit's code too."""
+    adjacency, weights = graph(n)
+    row = {int(j): float(weights[0, j]) for j in np.flatnonzero(adjacency[0])}
+    node = make_node(0, n)
+    payloads = [make_node(j, n).to_message(0).encode() for j in row]
+    samples = []
+    for _ in range(repeats):
+        started = time.thread_time()
+        for _ in range(calls):
+            node.merge([bytes(p) for p in payloads], row)  # fresh bytes objects: nothing cached between rounds
+        samples.append((time.thread_time() - started) / calls * 1e6)
+    return len(row), float(np.median(samples))
 
 
 def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool) -> dict:
@@ -293,7 +421,21 @@ def main() -> None:
     parser.add_argument("--mesh", action="store_true", help="a full mesh of explicit endpoints instead of gossip")
     parser.add_argument("--against", help="an earlier commit: its own bench on its own code, in the same run")
     parser.add_argument("--repeats", type=int, default=1, help="with --against: runs of each side, alternating")
+    parser.add_argument("--flight", type=int, metavar="N", help="a distributed dry-run flight of N vehicles instead")
+    parser.add_argument("--mission-s", type=float, default=4.0, help="with --flight: the mission's length")
+    parser.add_argument(
+        "--receive", action="store_true", help="only one agent's receive path (decode, validate, merge)"
+    )
     args = parser.parse_args()
+    if args.receive:
+        for n in args.agents:
+            degree, us = receive_us(n)
+            print(f"receive N={n} degree {degree}: {us:.0f} us CPU a round")
+        return
+    if args.flight:
+        with tempfile.TemporaryDirectory() as folder:
+            flight(args.flight, args.mission_s, Path(folder))
+        return
     if args.against:
         compare(args)
         return

@@ -203,9 +203,9 @@ def validate_all(messages: Sequence[GPStateMessage], dim: int) -> list[MessageEr
             except MessageError as error:
                 message.verdicts[dim] = error
     if structured:
-        matrices = np.stack([m.matrix() for m in structured])
-        shifts = 1e-9 * np.maximum(1.0, np.max(np.diagonal(matrices, axis1=1, axis2=2), axis=1))
-        shifted = matrices + shifts[:, None, None] * np.eye(dim)
+        shifted = np.stack([m.matrix() for m in structured])
+        diagonals = shifted.reshape(len(structured), dim * dim)[:, :: dim + 1]  # a view: shifted in place
+        diagonals += (1e-9 * np.maximum(1.0, diagonals.max(axis=1)))[:, None]
         try:
             np.linalg.cholesky(shifted)
             passed = [True] * len(structured)
