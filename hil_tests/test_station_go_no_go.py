@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -26,12 +27,17 @@ pytestmark = pytest.mark.slow
 
 
 @contextlib.contextmanager
-def on_terminal(*args: str) -> Iterator[tuple[subprocess.Popen, int]]:
+def on_terminal(*args: str, cwd: Path | None = None) -> Iterator[tuple[subprocess.Popen, int]]:
     """`cfswarm ARGS` with a pseudo-terminal as stdin (stdout and stderr piped): it and the master fd; on exit
     the terminal is closed and a command still running is killed."""
     master, slave = pty.openpty()
     process = subprocess.Popen(
-        [sys.executable, "-m", "cfswarm", *args], stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "cfswarm", *args],
+        stdin=slave,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=cwd,
     )
     os.close(slave)
     try:
@@ -93,16 +99,19 @@ def test_a_stop_signal_at_the_question_takes_nothing_off_and_closes_everything(t
     assert not log.exists()
 
 
-def test_keys_on_the_terminal_land_one_vehicle_and_cut_another_and_the_log_replays(tmp_path):
-    log = tmp_path / "keys.mcap"
-    with on_terminal("dry-run", "--duration", "8", "--no-view", "--log", str(log)) as (process, master):
+def test_keys_on_the_terminal_land_one_vehicle_and_cut_another_and_the_named_log_replays(tmp_path):
+    """The keys, and the flight's --name and --note: in the log's metadata and (the name) its default file name."""
+    name, note = "hover test #1", "new props; cf2's arm repaired"
+    command = ("dry-run", "--duration", "8", "--no-view", "--name", name, "--note", note)
+    with on_terminal(*command, cwd=tmp_path) as (process, master):
         read_until(process, "take off? [y/N] ")
         time.sleep(1.5)  # a slow answer: the preflight runs again before takeoff (runner.PREFLIGHT_STALE_S)
         os.write(master, b"y\n")
         deadline = time.monotonic() + 90
-        while not log.exists():
+        while not (logs := list((tmp_path / "logs").glob("*-hover-test-1.mcap"))):
             assert time.monotonic() < deadline and process.poll() is None, "the flight never started"
             time.sleep(0.05)
+        (log,) = logs
         time.sleep(5.0)  # in the mission
         os.write(master, b"2l")  # land cf2
         time.sleep(0.5)
@@ -114,6 +123,8 @@ def test_keys_on_the_terminal_land_one_vehicle_and_cut_another_and_the_log_repla
     assert "  cf3: stopped (motors stopped in the air: stop at" in out, out
     with FlightLog.open(log) as flight_log:
         events = [(m.data.name, m.data.message) for m in flight_log.messages([topics.EVENTS])]
+        run = flight_log.run_info()
+    assert (run.name, run.note) == (name, note)
     for expected in [
         ("keys", "key 2: cf2 selected"),
         ("keys", "key l: land cf2"),
@@ -126,32 +137,7 @@ def test_keys_on_the_terminal_land_one_vehicle_and_cut_another_and_the_log_repla
     assert report.identical, report.divergence
 
 
-def test_name_and_note_go_into_the_log_s_metadata_and_file_name(tmp_path):
-    flown = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "cfswarm",
-            "dry-run",
-            "--duration",
-            "1",
-            "--no-view",
-            "--name",
-            "hover test #1",
-            "--note",
-            "new props; cf2's arm repaired",
-        ],
-        cwd=tmp_path,
-        stdin=subprocess.DEVNULL,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert flown.returncode == ExitCode.COMPLETED, flown.stdout + flown.stderr
-    (log,) = (tmp_path / "logs").glob("*-hover-test-1.mcap")
-    with FlightLog.open(log) as flight_log:
-        run = flight_log.run_info()
-    assert (run.name, run.note) == ("hover test #1", "new props; cf2's arm repaired")
+def test_a_name_of_two_lines_is_refused():
     refused = subprocess.run(
         [sys.executable, "-m", "cfswarm", "dry-run", "--name", "two\nlines"], capture_output=True, text=True, timeout=60
     )
