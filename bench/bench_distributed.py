@@ -18,6 +18,8 @@ weights. The machine is shared: note `uptime` with the figures and compare the r
 (one agent process each) and reports its policy steps against their period, missing replies and the replay.
 Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh] [--against REV --repeats 2]
        python bench/bench_distributed.py --flight 49 [--mission-s 4]
+       python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
+       python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from cfswarm.consensus.graph import comm_graph
 from cfswarm.consensus.node import GPNode
@@ -51,6 +54,7 @@ from cfswarm.consensus.zenoh_transport import (
     read_flight_key,
     seal,
     write_flight_key,
+    zenoh_config,
 )
 from cfswarm.policy.env import GPParams
 
@@ -223,6 +227,60 @@ def wait_until_idle(pids: list[int], timeout_s: float) -> float:
             break
         last = now
     return time.monotonic() - started
+
+
+# -- Zenoh's own cost per message --------------------------------------------------------------------------------
+FLOOR_S = 8.0  # how long the publisher sends, after the subscribers have had time to connect
+
+
+def floor(subscribers: int, size: int) -> None:
+    """One publisher (this process, listening on loopback) and `subscribers` processes, each a bare Zenoh session
+    (zenoh_config: multicast off, no shared memory) with a callback that only takes the payload's bytes: the CPU
+    a subscriber process spends per received message (its idle session's own keep-alives included), and the
+    publisher per put, at 200 puts/s."""
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    session = zenoh.open(zenoh_config(ZenohSettings("cfswarm/floor", bytes(32), listen=(hub,))))
+    try:
+        processes = [
+            subprocess.Popen([sys.executable, __file__, "--floor-subscriber", hub], stdout=subprocess.PIPE, text=True)
+            for _ in range(subscribers)
+        ]
+        publisher = session.declare_publisher(
+            "cfswarm/floor/x", congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        time.sleep(5.0)  # the subscribers import, connect and declare
+        payload, puts = bytes(size), 0
+        started, cpu = time.monotonic(), time.process_time()
+        while time.monotonic() - started < FLOOR_S:
+            publisher.put(payload)
+            puts += 1
+            time.sleep(0.005)
+        cpu = time.process_time() - cpu
+        per_message = sorted(float(p.communicate(timeout=60)[0].split()[0]) for p in processes)
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+    print(
+        f"floor: {subscribers} subscribers, {size} B payloads: subscriber CPU per message "
+        f"{', '.join(f'{us:.0f}' for us in per_message)} us; publisher {1e6 * cpu / puts:.0f} us CPU per put "
+        f"({1e6 * cpu / puts / subscribers:.0f} us per subscriber, its 5 ms sleeps included)"
+    )
+
+
+def floor_subscriber(hub: str) -> None:
+    session = zenoh.open(zenoh_config(ZenohSettings("cfswarm/floor", bytes(32), connect=(hub,))))
+    received = [0]
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        sample.payload.to_bytes()
+        received[0] += 1
+
+    session.declare_subscriber("cfswarm/floor/*", on_sample)
+    time.sleep(5.0)
+    count, cpu = received[0], time.process_time()
+    time.sleep(FLOOR_S - 1.0)  # inside the publisher's sending window
+    count, cpu = received[0] - count, time.process_time() - cpu
+    session.close()  # type: ignore[no-untyped-call]
+    print(f"{1e6 * cpu / max(count, 1):.1f} {count}")
 
 
 # -- against an earlier commit ---------------------------------------------------------------------------------
@@ -424,9 +482,15 @@ def main() -> None:
     parser.add_argument("--flight", type=int, metavar="N", help="a distributed dry-run flight of N vehicles instead")
     parser.add_argument("--mission-s", type=float, default=4.0, help="with --flight: the mission's length")
     parser.add_argument(
+        "--floor", type=int, nargs=2, metavar=("SUBSCRIBERS", "BYTES"), help="Zenoh's own cost per message instead"
+    )
+    parser.add_argument(
         "--receive", action="store_true", help="only one agent's receive path (decode, validate, merge)"
     )
     args = parser.parse_args()
+    if args.floor:
+        floor(*args.floor)
+        return
     if args.receive:
         for n in args.agents:
             degree, us = receive_us(n)
@@ -465,7 +529,9 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--agent":
+    if len(sys.argv) > 1 and sys.argv[1] == "--floor-subscriber":
+        floor_subscriber(sys.argv[2])
+    elif len(sys.argv) > 1 and sys.argv[1] == "--agent":
         agent_main(
             int(sys.argv[2]),
             int(sys.argv[3]),
