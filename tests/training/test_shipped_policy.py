@@ -1,9 +1,10 @@
-"""The policy that ships in policy/models/ loads, fits the paper's environment and acts."""
+"""The policies that ship in policy/models/ load, fit the paper's environment and act."""
 
 from pathlib import Path
 
 import numpy as np
 
+from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
 from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig
 from cfswarm.policy.runtime import load_policy
 
@@ -23,3 +24,20 @@ def test_shipped_policy_fits_the_training_environment_and_acts_in_range():
     assert np.abs(torchscript - onnx).max() < 1e-5
     result = env.step(torchscript)
     assert np.all(np.isfinite(result.reward))
+
+
+RESIDUAL = SHIPPED.with_name("residual_a3t3o2.json")
+
+
+def test_shipped_residual_policy_is_the_classical_controller_plus_at_most_its_range():
+    config = EnvConfig()
+    policy = load_policy(RESIDUAL, expected=config.observation_spec, action_scale=config.physics.accel)
+    assert policy.metadata["base"]["controller"] == "classical" and policy.metadata["training"]["steps"] == 67_200
+    env = BatchedTargetSearchEnv(config, batch_size=2, seed=3)
+    env.reset()
+    observation = env.step(np.zeros((2, 3, 2))).observation
+    classical = ClassicalSearchTrackPolicy.for_environment(config.gp.sigma_n, config.physics).act(observation)
+    actions = {backend: load_policy(RESIDUAL, backend=backend).act(observation) for backend in ("torchscript", "onnx")}
+    assert np.abs(actions["torchscript"] - actions["onnx"]).max() < 1e-5
+    difference = np.abs(actions["torchscript"] - classical).max()
+    assert 0.0 < difference <= policy.metadata["base"]["scale"] + 1e-9
