@@ -23,13 +23,14 @@ Tuning is documented in BENCHMARKS.md (training seeds differ from the evaluation
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
 from cfswarm.policy.observation import Observation
 from cfswarm.policy.physics import PhysicsParams
 from cfswarm.policy.shield import ShieldParams, action_for, keep_margins
-from scipy.fft import irfft2, rfft2
+from scipy.fft import fft, ifft, irfft, rfft, rfft2
 from scipy.ndimage import maximum_filter
 from scipy.optimize import linear_sum_assignment
 
@@ -142,17 +143,24 @@ class ClassicalSearchTrackPolicy:
         result: np.ndarray = p.evidence_scale / variance * (a * correlation - 0.5 * a * a * energy)
         return result
 
-    def _candidates(self, axis: np.ndarray, llr_peaks: np.ndarray, mean_peaks: np.ndarray) -> np.ndarray:
-        """Target candidates (K, 2) of one agent: the matched filter finds targets from afar but leans
-        towards the data; once the GP mean itself peaks high, that peak is the better estimate."""
-        rows, cols = np.nonzero(mean_peaks)
+    def _candidates(self, axis: np.ndarray, llr_peaks: np.ndarray, mean_peaks: np.ndarray) -> dict[int, np.ndarray]:
+        """Target candidates (K_i, 2) of each agent i of one team that has any, from its peaks (N, H, W): the
+        matched filter finds targets from afar but leans towards the data; once the GP mean itself peaks high,
+        that peak is the better estimate. Every agent's peaks are found at once; the merge compares an agent's
+        weak candidates with its own strong ones only."""
+        strong_owner, rows, cols = np.nonzero(mean_peaks)
         strong = np.stack([axis[cols], axis[rows]], axis=-1)
-        rows, cols = np.nonzero(llr_peaks)
+        weak_owner, rows, cols = np.nonzero(llr_peaks)
         weak = np.stack([axis[cols], axis[rows]], axis=-1)
         if len(strong) and len(weak):
-            far = np.linalg.norm(weak[:, None] - strong[None], axis=-1).min(axis=1) > self.params.merge_radius
-            weak = weak[far]
-        return np.concatenate([strong, weak])
+            gap = np.linalg.norm(weak[:, None] - strong[None], axis=-1)
+            gap[weak_owner[:, None] != strong_owner[None]] = np.inf
+            far = gap.min(axis=1) > self.params.merge_radius
+            weak_owner, weak = weak_owner[far], weak[far]
+        return {
+            int(i): np.concatenate([strong[strong_owner == i], weak[weak_owner == i]])
+            for i in np.union1d(strong_owner, weak_owner)
+        }
 
     def _team_goals(
         self,
@@ -163,19 +171,16 @@ class ClassicalSearchTrackPolicy:
         positions: np.ndarray,
         neighbours: np.ndarray,
     ) -> np.ndarray:
-        """Goals (N, 2) of one team; agent i plans on its own maps with itself and its neighbours."""
-        goals = np.empty_like(positions)
-        for i in range(len(positions)):
-            candidates = self._candidates(axis, llr_peaks[i], mean_peaks[i])
-            goal = None
-            if len(candidates):
-                team = np.concatenate([[i], np.flatnonzero(neighbours[i])])
-                cost = np.linalg.norm(positions[team][:, None] - candidates[None], axis=-1)
-                agent_rows, candidate_cols = linear_sum_assignment(cost)
-                mine = candidate_cols[agent_rows == 0]
-                if len(mine):
-                    goal = candidates[mine[0]]
-            goals[i] = explore[i] if goal is None else goal
+        """Goals (N, 2) of one team; agent i plans on its own maps with itself and its neighbours: the candidate
+        the Hungarian assignment of them all gives it, or its explore goal."""
+        goals = np.array(explore, dtype=np.float64)
+        for i, candidates in self._candidates(axis, llr_peaks, mean_peaks).items():
+            team = np.concatenate([[i], np.flatnonzero(neighbours[i])])
+            cost = np.linalg.norm(positions[team][:, None] - candidates[None], axis=-1)
+            agent_rows, candidate_cols = linear_sum_assignment(cost)
+            mine = candidate_cols[agent_rows == 0]
+            if len(mine):
+                goals[i] = candidates[mine[0]]
         return goals
 
     def _explore_goals(
@@ -248,15 +253,30 @@ def expected_reward(mass: np.ndarray, pixel: float, length: float) -> np.ndarray
 
     A circular convolution of period 2S reaches every offset -(S-1)..(S-1) between two pixels of the map without
     wrapping onto another, so it gives the linear convolution on the map with FFTs of 2S points a side (scipy's
-    fftconvolve pads to the full 3S - 2, next fast length: 96 for S = 32, 2.25x the points of 64)."""
+    fftconvolve pads to the full 3S - 2, next fast length: 96 for S = 32, 2.25x the points of 64).
+
+    The 2-D transforms run one axis at a time, as rfft2 and irfft2 do (the same 1-D transforms, so the same
+    bits), skipping what is known: the forward row transforms only of the S rows that hold mass (the other S are
+    padding, zero), the inverse row transforms only of the S rows kept."""
     size = mass.shape[-1]
+    period = 2 * size
+    rows = rfft(mass, n=period, axis=-1)
+    spectrum = fft(rows, n=period, axis=-2)
+    spectrum *= _kernel_spectrum(size, pixel, length)
+    kept_rows = ifft(spectrum, axis=-2)[..., :size, :]
+    value: np.ndarray = irfft(kept_rows, n=period, axis=-1)[..., :size]
+    return value
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel_spectrum(size: int, pixel: float, length: float) -> np.ndarray:
+    """rfft2 of the explore kernel exp(-|offset| / length) on the period 2 * size (the same every step)."""
     period = 2 * size
     index = np.arange(period)
     offsets = np.where(index < size, index, index - period) * pixel  # period index -> signed offset
-    kernel = np.exp(-np.hypot(offsets[:, None], offsets[None, :]) / length)
-    spectrum = rfft2(mass, s=(period, period)) * rfft2(kernel)
-    value: np.ndarray = irfft2(spectrum, s=(period, period))[..., :size, :size]
-    return value
+    spectrum: np.ndarray = rfft2(np.exp(-np.hypot(offsets[:, None], offsets[None, :]) / length))
+    spectrum.flags.writeable = False
+    return spectrum
 
 
 def _flatten(observation: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

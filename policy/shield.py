@@ -43,9 +43,11 @@ def keep_margin(
     push = normal + 0.5 * np.stack([-normal[..., 1], normal[..., 0]], axis=-1)  # along the normal and sideways
     # The constraints are applied one `other` after another (each sees the velocity the previous ones left), so
     # the loop stays; an `other` in no agent's reach adds a zero deficit and is skipped.
+    # The ufuncs themselves, not np.sum and np.clip (the same ufuncs behind a Python wrapper that cost more than
+    # the arithmetic here, 4 x N times a step at N agents): the same bits.
     for k in np.flatnonzero(active.any(axis=(0, 1))):
-        along = np.sum(desired * normal[:, :, k], axis=-1)
-        deficit = np.where(active[:, :, k], np.clip(limit[:, :, k] - along, 0.0, None), 0.0)
+        along = np.add.reduce(desired * normal[:, :, k], axis=-1)
+        deficit = np.where(active[:, :, k], np.maximum(limit[:, :, k] - along, 0.0), 0.0)
         desired = desired + deficit[..., None] * push[:, :, k]
     return desired
 

@@ -18,6 +18,8 @@ from cfswarm.deploy.station.runner import make_policy
 from cfswarm.policy import shield
 from cfswarm.policy.baselines import ClassicalSearchTrackPolicy, expected_reward, first_maximum
 from cfswarm.policy.shield import shield_actions
+from scipy.fft import irfft2, rfft2
+from scipy.optimize import linear_sum_assignment
 from scipy.signal import fftconvolve
 
 AGENTS = 49
@@ -73,6 +75,61 @@ def test_the_explore_value_is_scipys_linear_convolution():
         np.testing.assert_allclose(
             expected_reward(mass, 2.0 / size, 0.7), reference, rtol=0, atol=1e-12 * np.abs(reference).max()
         )
+
+
+def test_the_explore_value_one_axis_at_a_time_is_the_2d_transforms_bit_for_bit():
+    """expected_reward skips the padding rows' forward and the dropped rows' inverse transforms: the same bits."""
+    rng = np.random.default_rng(5)
+    for size in (8, 32):
+        mass = rng.uniform(0.0, 3.0, (2, 49, size, size)) * (rng.random((2, 49, size, size)) < 0.2)
+        period, pixel = 2 * size, 2.0 / size
+        index = np.arange(period)
+        offsets = np.where(index < size, index, index - period) * pixel
+        kernel = np.exp(-np.hypot(offsets[:, None], offsets[None, :]) / 0.7)
+        whole = irfft2(rfft2(mass, s=(period, period)) * rfft2(kernel), s=(period, period))[..., :size, :size]
+        assert expected_reward(mass, pixel, 0.7).tobytes() == whole.tobytes()
+
+
+def reference_team_goals(policy, axis, llr_peaks, mean_peaks, explore, positions, neighbours):
+    """The earlier controller's goals: each agent's candidates found on its own maps, one agent at a time."""
+    goals = np.empty_like(positions)
+    for i in range(len(positions)):
+        rows, cols = np.nonzero(mean_peaks[i])
+        strong = np.stack([axis[cols], axis[rows]], axis=-1)
+        rows, cols = np.nonzero(llr_peaks[i])
+        weak = np.stack([axis[cols], axis[rows]], axis=-1)
+        if len(strong) and len(weak):
+            weak = weak[np.linalg.norm(weak[:, None] - strong[None], axis=-1).min(axis=1) > policy.params.merge_radius]
+        candidates = np.concatenate([strong, weak])
+        goals[i] = explore[i]
+        if len(candidates):
+            team = np.concatenate([[i], np.flatnonzero(neighbours[i])])
+            agent_rows, candidate_cols = linear_sum_assignment(
+                np.linalg.norm(positions[team][:, None] - candidates[None], axis=-1)
+            )
+            mine = candidate_cols[agent_rows == 0]
+            if len(mine):
+                goals[i] = candidates[mine[0]]
+    return goals
+
+
+def test_every_agents_candidates_at_once_give_the_per_agent_goals_bit_for_bit(station_steps, monkeypatch):
+    policy, steps = station_steps
+    actions = [policy.act(observation) for observation, _ in steps]
+    goals_found = []
+    team_goals = policy._team_goals
+
+    def checked(axis, llr_peaks, mean_peaks, explore, positions, neighbours):
+        goals = team_goals(axis, llr_peaks, mean_peaks, explore, positions, neighbours)
+        reference = reference_team_goals(policy, axis, llr_peaks, mean_peaks, explore, positions, neighbours)
+        assert goals.tobytes() == reference.tobytes()
+        goals_found.append(int(np.sum(np.any(goals != explore, axis=-1))))
+        return reference
+
+    monkeypatch.setattr(policy, "_team_goals", checked)
+    again = [policy.act(observation) for observation, _ in steps]
+    assert all(a.tobytes() == b.tobytes() for a, b in zip(actions, again, strict=True))
+    assert sum(goals_found) > 0  # some agents tracked a candidate: the assignment was exercised
 
 
 def test_ties_go_to_the_first_maximum_whatever_the_rounding():
