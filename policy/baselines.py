@@ -153,9 +153,18 @@ class ClassicalSearchTrackPolicy:
         weak_owner, rows, cols = np.nonzero(llr_peaks)
         weak = np.stack([axis[cols], axis[rows]], axis=-1)
         if len(strong) and len(weak):
-            gap = np.linalg.norm(weak[:, None] - strong[None], axis=-1)
-            gap[weak_owner[:, None] != strong_owner[None]] = np.inf
-            far = gap.min(axis=1) > self.params.merge_radius
+            # the (weak, strong) pairs of one agent: each weak peak against its owner's run of strong ones (the
+            # peaks come sorted by owner), not every weak peak against every agent's strong ones
+            strong_counts = np.bincount(strong_owner, minlength=len(mean_peaks))
+            strong_starts = np.cumsum(strong_counts) - strong_counts
+            repeats = strong_counts[weak_owner]
+            pair_weak = np.repeat(np.arange(len(weak)), repeats)
+            pair_strong = np.repeat(strong_starts[weak_owner] - (np.cumsum(repeats) - repeats), repeats) + np.arange(
+                len(pair_weak)
+            )
+            nearest = np.full(len(weak), np.inf)
+            np.minimum.at(nearest, pair_weak, np.linalg.norm(weak[pair_weak] - strong[pair_strong], axis=-1))
+            far = nearest > self.params.merge_radius
             weak_owner, weak = weak_owner[far], weak[far]
         return {
             int(i): np.concatenate([strong[strong_owner == i], weak[weak_owner == i]])
