@@ -204,26 +204,23 @@ def flight(n: int, mission_s: float, folder: Path) -> None:
 
 
 def wait_until_idle(pids: list[int], timeout_s: float) -> float:
-    """Seconds until the processes' summed CPU time grows by less than a fifth of a core a second (they have
-    imported and set up, and wait for the station), or timeout_s."""
+    """Seconds until every process has spent some CPU (it started) and spends almost none any more (it has
+    imported and set up, and waits for the station), or timeout_s."""
     tick = os.sysconf("SC_CLK_TCK")
 
-    def cpu_s() -> float:
-        total = 0
-        for pid in pids:
-            try:
-                fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
-                total += int(fields[11]) + int(fields[12])  # utime, stime
-            except (OSError, IndexError, ValueError):
-                continue  # gone: the flight will say so
-        return total / tick
+    def cpu_s(pid: int) -> float:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+            return (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+        except (OSError, IndexError, ValueError):
+            return float("inf")  # gone: the flight will say so
 
     started = time.monotonic()
-    last = cpu_s()
+    last = [cpu_s(pid) for pid in pids]
     while time.monotonic() - started < timeout_s:
         time.sleep(1.0)
-        now = cpu_s()
-        if now - last < 0.2:
+        now = [cpu_s(pid) for pid in pids]
+        if all(spent > 0.3 and spent - before < 0.02 for spent, before in zip(now, last)):
             break
         last = now
     return time.monotonic() - started
