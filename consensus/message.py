@@ -2,7 +2,9 @@
 
 Wire form (little-endian): magic b"CFGP", version u16, dim E u16, sender u32, sample_count u64,
 t_ns i64, then E(E+1)/2 float64 (upper triangle of the sums matrix, row-major, diagonal included)
-and E float64 (the sums vector). About 6.9 KB for E = 40.
+and E float64 (the sums vector). About 6.9 KB for E = 40: the matrix is symmetric, so its upper triangle is
+all of it (820 of 1,600 numbers); fewer bytes would mean rounding, and replays are bit for bit
+(docs/distribution.md §7). A receiver reads the sums as views of the payload and rebuilds the matrix by a gather.
 """
 
 from __future__ import annotations
