@@ -20,6 +20,7 @@ Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mes
        python bench/bench_distributed.py --flight 49 [--mission-s 4]
        python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
        python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
+       python bench/bench_distributed.py --step --agents 10 49   (an agent's maps, observation, policy per step)
 """
 
 from __future__ import annotations
@@ -224,6 +225,47 @@ def wait_until_idle(pids: list[int], timeout_s: float) -> float:
             break
         last = now
     return time.monotonic() - started
+
+
+# -- an agent's step beside its rounds ----------------------------------------------------------------------------
+def agent_step_ms(n: int, calls: int = 10) -> dict[str, float]:
+    """Thread CPU in ms of what an agent of the n-vehicle flight (bench_scale's scaled mission, its classical
+    policy) does each step beside its rounds, as deploy/agent/process.py does it: its own maps, the observation of
+    all n rows (its maps in every row), the policy on all n rows (so that its row is the bits the in-process
+    pipeline computes, docs/distribution.md §5); only its own row is used."""
+    root = Path(__file__).resolve().parents[1]
+    sys.path[:0] = [str(root / "bench"), str(root)]
+    from bench_scale import scale_config
+    from cfswarm.consensus.grid import MapGrid
+    from cfswarm.deploy.station.belief import belief_maps, build_graph
+    from cfswarm.deploy.station.contract import flight_gp
+    from cfswarm.deploy.station.planner import act, policy_obstacles
+    from cfswarm.deploy.station.runner import make_policy
+    from cfswarm.policy.observation import build_observation
+
+    cfg = scale_config(n, -(-n // 17), "broadcast", 4.0, "crazyradio-pa")
+    policy, environment = make_policy(cfg, 0)
+    policy.reset(0)
+    spec, gp = environment.observation_spec, flight_gp(cfg, environment)
+    grid, basis, obstacles = MapGrid(spec.image_size, spec.image_size), gp.basis(), policy_obstacles(cfg)
+    positions, velocities = np.random.default_rng(0).uniform(-0.9, 0.9, (n, 2)), np.zeros((n, 2))
+    adjacency = build_graph(positions, np.ones(n, dtype=bool), gp).adjacency
+    matrix, vector = 3.0 * np.eye(basis.dim)[None], np.zeros((1, basis.dim))
+
+    def timed(function):
+        function()
+        started = time.thread_time()
+        for _ in range(calls):
+            result = function()
+        return result, (time.thread_time() - started) / calls * 1e3
+
+    (mean, std), maps_ms = timed(lambda: belief_maps(basis, gp.gp_config(), grid, matrix, vector, n))
+    rows = (np.repeat(mean, n, axis=0), np.repeat(std, n, axis=0))
+    observation, observation_ms = timed(
+        lambda: build_observation(*rows, positions, velocities, adjacency, obstacles, spec)
+    )
+    _, act_ms = timed(lambda: act(policy, observation, n))
+    return {"maps": maps_ms, "observation": observation_ms, "act": act_ms}
 
 
 # -- Zenoh's own cost per message --------------------------------------------------------------------------------
@@ -478,6 +520,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="with --against: runs of each side, alternating")
     parser.add_argument("--flight", type=int, metavar="N", help="a distributed dry-run flight of N vehicles instead")
     parser.add_argument("--mission-s", type=float, default=4.0, help="with --flight: the mission's length")
+    parser.add_argument("--step", action="store_true", help="an agent's step beside its rounds, at each --agents N")
     parser.add_argument(
         "--floor", type=int, nargs=2, metavar=("SUBSCRIBERS", "BYTES"), help="Zenoh's own cost per message instead"
     )
@@ -485,6 +528,14 @@ def main() -> None:
         "--receive", action="store_true", help="only one agent's receive path (decode, validate, merge)"
     )
     args = parser.parse_args()
+    if args.step:
+        for n in args.agents:
+            ms = agent_step_ms(n)
+            print(
+                f"agent step N={n}: maps {ms['maps']:.2f} ms, observation of {n} rows {ms['observation']:.2f} ms, "
+                f"policy on {n} rows {ms['act']:.2f} ms CPU"
+            )
+        return
     if args.floor:
         floor(*args.floor)
         return
