@@ -192,7 +192,9 @@ def make_policy(cfg: FlightConfig, seed: int):
         return baselines[cfg.mission.policy](), environment
     from cfswarm.policy.runtime import load_policy  # imports torch: only for an exported policy
 
-    policy = load_policy(cfg.mission.policy)  # PolicyFileError / PolicyMismatchError name the problem
+    # PolicyFileError / PolicyMismatchError name the problem; a residual policy's base controller is tuned to the
+    # flight's sensor noise, as the classical baseline above is (docs/policy.md §5)
+    policy = load_policy(cfg.mission.policy, sensor_sigma_n=cfg.mission.sigma_n)
     return policy, policy.environment
 
 

@@ -41,3 +41,18 @@ def test_shipped_residual_policy_is_the_classical_controller_plus_at_most_its_ra
     assert np.abs(actions["torchscript"] - actions["onnx"]).max() < 1e-5
     difference = np.abs(actions["torchscript"] - classical).max()
     assert 0.0 < difference <= policy.metadata["base"]["scale"] + 1e-9
+
+
+def test_a_flight_tunes_a_residual_policys_base_to_its_own_sensor_noise():
+    """The station flies a residual policy on the controller tuned to mission.sigma_n, as it flies the classical
+    baseline (docs/policy.md §5), not to the noise the policy was trained under."""
+    import dataclasses
+
+    from cfswarm.deploy.config import default_dry_run_config_path, load_config
+    from cfswarm.deploy.station.runner import make_policy
+
+    cfg = load_config(default_dry_run_config_path())
+    mission = dataclasses.replace(cfg.mission, policy=str(RESIDUAL), sigma_n=0.01)
+    policy, environment = make_policy(dataclasses.replace(cfg, mission=mission), 0)
+    assert environment.gp.sigma_n == 0.1  # trained under 0.1 ...
+    assert policy.residual.base.params.noise_std == 0.01  # ... flown on a 0.01 sensor
