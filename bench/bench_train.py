@@ -204,7 +204,7 @@ def main() -> None:
     weight = demo_weight(config, step)
 
     def new_step() -> None:
-        batch = buffer.sample(config.batch_size, rng)
+        batch = buffer.sample(config.batch_size, rng, config.gamma, config.n_step)
         update(learner, {k: torch.as_tensor(v) for k, v in batch.items()}, config, weight)
 
     torch.manual_seed(0)
@@ -231,7 +231,7 @@ def main() -> None:
         baseline_name = f"trainer at {arguments.against} ({precision})"
 
         def baseline_step() -> None:
-            batch = buffer.sample(config.batch_size, rng)
+            batch = buffer.sample(config.batch_size, rng, config.gamma, config.n_step)
             then.update(learner_then, {k: torch.as_tensor(v) for k, v in batch.items()}, config, weight)
 
     rounds = [(rate(baseline_step), rate(new_step)) for _ in range(ROUNDS)]

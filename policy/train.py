@@ -6,6 +6,9 @@ that collects experience from B environments at once, evaluates, checkpoints and
 
 The critic's TD target, for a joint transition (o, v, a, r, o', v'):
     y = r + gamma * Q_target(o', v', pi_target(o', v'))          (a time limit never ends a value)
+With `n_step = n` the buffer sums the next m = n rewards (fewer at an episode's end) and bootstraps m steps on:
+    y = sum_{k<m} gamma^k r_{t+k} + gamma^m * Q_target(o_{t+m}, v_{t+m}, pi_target(o_{t+m}, v_{t+m}))
+(uncorrected for the behaviour policy, as in Ape-X/D4PG: the noise is small and the actions near the actor's).
 The actor loss replaces only agent i's action with the actor's (the paper), averaged over i:
     L_pi = -(1/N) sum_i Q(o, v, a^{-i}, pi(o^i, v^i)) + 1e-3 * mean(pre-tanh^2)
 The critic's image features do not depend on actions, so they are computed once per batch.
@@ -69,6 +72,7 @@ class TrainConfig:
     update_every: int = 100  # transitions between two updates (the paper: every 100 steps)
     updates_per_round: int = 1
     gamma: float = 0.95
+    n_step: int = 1  # rewards summed before the TD target bootstraps (ReplayBuffer.sample)
     tau: float = 0.01
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
@@ -120,6 +124,8 @@ class TrainConfig:
             if self.demonstrator != "classical":
                 raise ValueError("residual_scale needs demonstrator = 'classical': the residual is added to its action")
             self.residual_spec()  # a ValueError names a bad range
+        if not 1 <= self.n_step < self.episode_length:
+            raise ValueError(f"n_step {self.n_step} must lie in [1, episode_length = {self.episode_length})")
         if self.critic_only_updates < 0:
             raise ValueError(f"critic_only_updates {self.critic_only_updates} must be >= 0")
 
@@ -251,18 +257,28 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return int(min(self.written, self.rows) * self.velocities.shape[1])
 
-    def sample(self, count: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, count: int, rng: np.random.Generator, gamma: float, n_step: int) -> dict[str, np.ndarray]:
+        """`count` transitions of up to `n_step` steps: `rewards` is the discounted sum of the m rewards that
+        followed a row, `discounts` gamma^m, `next_*` the row m steps on. m = n_step unless the episode ends
+        first (its final row has no action) or the newest row does (its successor is not written yet)."""
         newest = (self.written - 1) % self.rows
         valid = np.flatnonzero(self.has_action[: min(self.written, self.rows)])
         valid = valid[valid != newest]  # its successor is not written yet
         rows = rng.choice(valid, size=count)
         streams = rng.integers(0, self.velocities.shape[1], size=count)
-        following = (rows + 1) % self.rows
+        returns, discounts = np.zeros(count), np.ones(count)
+        following, going = rows, np.ones(count, dtype=bool)
+        for _ in range(n_step):  # every row still `going` has an action and a written successor
+            returns += np.where(going, discounts * self.rewards[following, streams], 0.0)
+            discounts = np.where(going, discounts * gamma, discounts)
+            following = np.where(going, (following + 1) % self.rows, following)
+            going &= self.has_action[following] & (following != newest)
         return {
             "images": self.images[rows, streams],
             "velocities": self.velocities[rows, streams],
             "actions": self.actions[rows, streams],
-            "rewards": self.rewards[rows, streams],
+            "rewards": returns.astype(np.float32),
+            "discounts": discounts.astype(np.float32),
             "demo_actions": self.demo_actions[rows, streams],
             "next_images": self.images[following, streams],
             "next_velocities": self.velocities[following, streams],
@@ -385,7 +401,7 @@ def update(
             if config.residual_scale:
                 next_actions = compose(batch["next_demo_actions"], next_actions.float(), config.residual_scale)
             next_q = learner.critic_target(next_team_images, next_velocities.flatten(1), next_actions.flatten(1))
-            target = batch["rewards"][:, None] + config.gamma * next_q.float()
+            target = batch["rewards"][:, None] + batch["discounts"][:, None] * next_q.float()
         q = learner.critic(team_images, velocities.flatten(1), actions.flatten(1)).float()
     critic_loss = F.mse_loss(q, target)
     descend(learner.critic_optimizer, critic_loss, learner.critic, config.grad_clip)
@@ -626,7 +642,7 @@ def train(
                     ):
                         batch = {
                             k: torch.as_tensor(v, device=device)
-                            for k, v in buffer.sample(config.batch_size, rng).items()
+                            for k, v in buffer.sample(config.batch_size, rng, config.gamma, config.n_step).items()
                         }
                         train_actor = run.updates >= config.critic_only_updates
                         losses = update(learner, batch, config, demo_weight(config, run.step), train_actor)

@@ -178,11 +178,48 @@ def test_replay_buffer_never_samples_a_row_without_its_successor():
         )
         row = buffer.add_observation(observation)
         buffer.add_action(row, np.full((2, 1, 2), step / 10), np.zeros(2))
-    batch = buffer.sample(200, np.random.default_rng(1))
+    batch = buffer.sample(200, np.random.default_rng(1), 0.95, 1)
     now, after = batch["images"][:, 0, 0, 0, 0] * 10, batch["next_images"][:, 0, 0, 0, 0] * 10  # the step numbers
     assert np.allclose(after, now + 1, atol=0.01), "a sampled transition's next observation is not the following step"
     assert now.max() < 7.5 and now.min() > 2.5, "sampled a row that was overwritten or has no successor"
     assert np.allclose(batch["actions"][:, 0, 0] * 10, now, atol=0.01), "an action was paired with another step"
+
+
+def test_n_step_returns_sum_the_rewards_of_one_episode_and_bootstrap_where_they_stop():
+    """Two episodes of 4 steps in a ring of 12 rows, the second episode's last row not yet written: a 3-step
+    return stops at an episode's final row and before the newest row, whose successor is missing."""
+    spec = replace(TINY.env_config().observation_spec, image_size=8)
+    buffer = ReplayBuffer(capacity=24, n_streams=2, n_agents=1, image_size=8)
+
+    def observe(step: int) -> int:
+        images = np.full((2, 1, 3, 8, 8), step, np.float32)
+        zeros = np.zeros((2, 1, 8, 8))
+        observation = Observation(images, np.zeros((2, 1, 2)), zeros, zeros, np.zeros((2, 1, 2)),
+                                  np.zeros((2, 1, 1), bool), np.zeros((2, 0, 2)), spec)  # fmt: skip
+        return buffer.add_observation(observation)
+
+    for first, steps in ((0, 4), (10, 3)):  # steps 0..3 then the final row 4; steps 10..12, the newest 12
+        for step in range(first, first + steps):
+            buffer.add_action(observe(step), np.zeros((2, 1, 2)), np.array([step, 100 + step], np.float64))
+        if first == 0:
+            observe(4)
+    gamma = 0.5
+    batch = buffer.sample(400, np.random.default_rng(3), gamma, 3)
+    starts, stream = batch["images"][:, 0, 0, 0, 0].round(), (batch["rewards"] >= 100).astype(int)
+    for start, s, reward, discount, after in zip(
+        starts, stream, batch["rewards"], batch["discounts"], batch["next_images"][:, 0, 0, 0, 0]
+    ):
+        stop = min(start + 3, 4 if start < 4 else 12)  # the episode's final row, or the newest row
+        expected = sum(gamma**k * (100 * s + start + k) for k in range(int(stop - start)))
+        assert reward == pytest.approx(expected) and discount == pytest.approx(gamma ** (stop - start))
+        assert after == stop, f"the return from step {start} bootstraps at {after}, not {stop}"
+    assert set(starts) == {0, 1, 2, 3, 10, 11}, "a row with an action and a successor was never sampled"
+    one_step = buffer.sample(200, np.random.default_rng(3), gamma, 1)  # the plain TD step
+    now = one_step["images"][:, 0, 0, 0, 0].round()
+    assert np.array_equal(one_step["next_images"][:, 0, 0, 0, 0].round(), now + 1)
+    assert np.array_equal(one_step["rewards"] % 100, now) and np.allclose(one_step["discounts"], gamma)
+    with pytest.raises(ValueError, match="n_step 0 must lie in"):
+        replace(TINY, n_step=0)
 
 
 def test_guided_run_stores_the_demonstrators_labels_and_exports_its_best_actor(tmp_path):
@@ -357,7 +394,10 @@ def test_the_bfloat16_update_learns_what_the_float32_update_learns_per_update():
         buffer.add_action(row, actions, result.reward)
         observation = result.observation
     buffer.add_observation(observation)
-    batches = [{k: torch.as_tensor(v) for k, v in buffer.sample(config.batch_size, rng).items()} for _ in range(40)]
+    batches = [
+        {k: torch.as_tensor(v) for k, v in buffer.sample(config.batch_size, rng, config.gamma, config.n_step).items()}
+        for _ in range(40)
+    ]
     learners, losses = {}, {}
     for precision in ("float32", "bfloat16"):
         torch.manual_seed(0)
