@@ -20,6 +20,7 @@ Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mes
        python bench/bench_distributed.py --flight 49 [--mission-s 4]
        python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
        python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
+       python bench/bench_distributed.py --burst 29 7000  (a receiver's, when 29 neighbours' states come at once)
        python bench/bench_distributed.py --step --agents 10 49   (an agent's maps, observation, policy per step)
 """
 
@@ -322,6 +323,67 @@ def floor_subscriber(hub: str) -> None:
     print(f"{1e6 * cpu / max(count, 1):.1f} {count}")
 
 
+BURST_PERIOD_S = 0.02  # the publishers put at once every 20 ms, as a round's states arrive
+BURST_WINDOW_S = 5.0  # the receiver's measurement, once every publisher sends
+
+
+def burst(publishers: int, size: int) -> None:
+    """One receiver process listening on loopback and `publishers` processes connected to it, each on its own
+    link (as an agent's neighbours in the peer mesh), all putting at the same instant every 20 ms: the receiver's
+    CPU per message when a round's states come in a burst, and the share of them delivered."""
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    receiver = subprocess.Popen(
+        [sys.executable, __file__, "--burst-receiver", listen], stdout=subprocess.PIPE, text=True
+    )
+    time.sleep(2.0)  # listening before the publishers connect
+    senders = [
+        subprocess.Popen([sys.executable, __file__, "--burst-publisher", listen, str(i), str(size)])
+        for i in range(publishers)
+    ]
+    us, count = receiver.communicate(timeout=120)[0].split()
+    for sender in senders:
+        sender.wait(60)
+    expected = publishers * BURST_WINDOW_S / BURST_PERIOD_S
+    print(
+        f"burst: {publishers} publishers x {size} B every {1e3 * BURST_PERIOD_S:.0f} ms: receiver CPU per message "
+        f"{float(us):.0f} us, {int(count) / expected:.0%} of the messages delivered in the window"
+    )
+
+
+def burst_publisher(endpoint: str, index: int, size: int) -> None:
+    session = zenoh.open(zenoh_config(ZenohSettings("cfswarm/floor", bytes(32), connect=(endpoint,))))
+    publisher = session.declare_publisher(
+        f"cfswarm/floor/{index}", congestion_control=zenoh.CongestionControl.BLOCK, express=True
+    )
+    payload = bytes(size)
+    time.sleep(5.0)
+    end = time.time() + BURST_WINDOW_S + 8.0  # outlasts the receiver's window, whichever publisher starts last
+    while time.time() < end:
+        time.sleep(max(0.0, (int(time.time() / BURST_PERIOD_S) + 1) * BURST_PERIOD_S - time.time()))  # wall clock
+        publisher.put(payload)
+    session.close()  # type: ignore[no-untyped-call]
+
+
+def burst_receiver(listen: str) -> None:
+    session = zenoh.open(zenoh_config(ZenohSettings("cfswarm/floor", bytes(32), listen=(listen,))))
+    received = [0]
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        sample.payload.to_bytes()
+        received[0] += 1
+
+    session.declare_subscriber("cfswarm/floor/*", on_sample)
+    waited = time.monotonic()
+    while not received[0] and time.monotonic() - waited < 60.0:
+        time.sleep(0.05)
+    time.sleep(2.0)  # every publisher has started
+    count, cpu = received[0], time.process_time()
+    time.sleep(BURST_WINDOW_S)
+    count, cpu = received[0] - count, time.process_time() - cpu
+    session.close()  # type: ignore[no-untyped-call]
+    print(f"{1e6 * cpu / max(count, 1):.1f} {count}")
+
+
 # -- against an earlier commit ---------------------------------------------------------------------------------
 _RECEIVE = re.compile(r"receive N=(\d+) degree \d+: ([\d.]+) us")
 _ROW = re.compile(r"N=\s*(\d+) .*round p50\s+([\d.]+) ms p99\s+([\d.]+) ms \| in-process p50\s+([\d.]+) ms")
@@ -522,6 +584,9 @@ def main() -> None:
     parser.add_argument("--mission-s", type=float, default=4.0, help="with --flight: the mission's length")
     parser.add_argument("--step", action="store_true", help="an agent's step beside its rounds, at each --agents N")
     parser.add_argument(
+        "--burst", type=int, nargs=2, metavar=("PUBLISHERS", "BYTES"), help="a receiver's cost per message in bursts"
+    )
+    parser.add_argument(
         "--floor", type=int, nargs=2, metavar=("SUBSCRIBERS", "BYTES"), help="Zenoh's own cost per message instead"
     )
     parser.add_argument(
@@ -538,6 +603,9 @@ def main() -> None:
         return
     if args.floor:
         floor(*args.floor)
+        return
+    if args.burst:
+        burst(*args.burst)
         return
     if args.receive:
         for n in args.agents:
@@ -577,7 +645,11 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--floor-subscriber":
+    if len(sys.argv) > 1 and sys.argv[1] == "--burst-publisher":
+        burst_publisher(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
+    elif len(sys.argv) > 1 and sys.argv[1] == "--burst-receiver":
+        burst_receiver(sys.argv[2])
+    elif len(sys.argv) > 1 and sys.argv[1] == "--floor-subscriber":
         floor_subscriber(sys.argv[2])
     elif len(sys.argv) > 1 and sys.argv[1] == "--agent":
         agent_main(
