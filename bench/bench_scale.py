@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cfswarm.deploy.config import VehicleConfig, default_dry_run_config_path, load_config
+from cfswarm.deploy.config import RadioConfig, VehicleConfig, default_dry_run_config_path, load_config
 from cfswarm.deploy.pose_forwarding import BroadcastPoseForwarder, PoseForwarder
 from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.station.runner import fly, mocap_source
@@ -442,9 +442,10 @@ def main() -> None:
     parser.add_argument(
         "--workers",
         nargs="+",
-        default=["in-process"],
+        default=[RadioConfig.workers],
         choices=("in-process", "per-radio"),
-        help="[radio] workers: the cflib links in the station process, or one worker per dongle",
+        help="[radio] workers: the cflib links in the station process, or one worker per dongle (default: the "
+        "configuration's default)",
     )
     args = parser.parse_args()
     print(
