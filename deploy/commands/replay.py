@@ -49,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"NOT identical: {report.divergence}")
             if report.policy_changed:
                 print(f"note: the policy's code changed since the flight ({report.policy_changed})")
+            if report.software_changed:
+                print(f"note: {report.software_changed}; bit-exactness holds within one version")
             status = 1
         elif not report.identical:
             print(f"nothing to compare: the log holds no {[t for t, n in report.compared.items() if not n]}")

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from cfswarm import __version__
 from cfswarm.deploy.station.script_policy import RecordedCommands, ScriptPolicy, script_policy
 from cfswarm.deploy.config import ConfigError, FlightConfig, parse_config
 from cfswarm.deploy.radio.base import VehicleStatus
@@ -77,6 +78,7 @@ class ReplayReport:
     wall_s: float = 0.0
     truncated_tail: bool = False  # the log's last tick was cut short (a recovered log): not compared
     policy_changed: str | None = None  # "flown: X, now: Y" when the policy's code differs from the flight's
+    software_changed: str | None = None  # "recorded by cfswarm X, replayed by Y" when the versions differ
 
     @property
     def speed(self) -> float:
@@ -200,14 +202,17 @@ def _load(path: Path):
     except ConfigError as error:
         log.close()
         raise ReplayError(f"{path}: the recorded configuration no longer validates:\n{error}") from None
-    return log, cfg, seeds
+    return log, cfg, seeds, run.software_version
 
 
 def replay(path: str | Path, verify: bool = True) -> ReplayReport:
     """Re-run the pipeline on a log's inputs; with `verify`, stop at the first output that differs."""
     path = Path(path)
-    log, cfg, seeds = _load(path)
+    log, cfg, seeds, recorded_by = _load(path)
     report = ReplayReport(path)
+    if recorded_by != __version__:
+        # bit-exactness holds within one version: a release may change the numerics (docs/architecture.md §6)
+        report.software_changed = f"recorded by cfswarm {recorded_by}, replayed by {__version__}"
     started = time.perf_counter()  # replay speed: reading the log and running the ticks
     with log:
         by_time: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import cfswarm
+
 from cfswarm.deploy.cli import main
 from cfswarm.deploy.config import config_to_dict, default_dry_run_config_path, load_config
 from cfswarm.deploy.radio.base import Telemetry, VehicleStatus
@@ -81,3 +83,17 @@ def test_a_flight_that_ended_before_its_first_policy_step_verifies_on_its_setpoi
     assert main(["replay", str(path), "--verify"]) == 0
     printed = capsys.readouterr().out
     assert "0 policy steps" in printed and "bit-identical" in printed and "0 /gp/state" in printed
+
+
+def test_the_replay_report_names_a_log_recorded_by_another_cfswarm_version(tmp_path, capsys, monkeypatch):
+    """Bit-exactness is promised within one version (docs/architecture.md §6): a log recorded by another one that
+    diverges says so, so an operator does not chase a bug that is the release's rounding."""
+    from cfswarm.deploy.station import replay
+
+    path = tmp_path / "old.mcap"
+    record_flight(path, ticks=151)
+    monkeypatch.setattr(replay, "__version__", "99.0.0")
+    report = replay.replay(path)
+    assert (
+        report.identical and report.software_changed == f"recorded by cfswarm {cfswarm.__version__}, replayed by 99.0.0"
+    )
