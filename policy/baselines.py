@@ -212,8 +212,10 @@ class ClassicalSearchTrackPolicy:
         )
         mine = possible * (dist <= to_others)
         value = expected_reward(mine, pixel, p.explore_length)
-        # a goal where nothing can be left to find would stall the search in its own explored disc
-        value = np.where(possible >= p.goal_possible, value, value - value.max() - 1.0)
+        # a goal where nothing can be left to find would stall the search in its own explored disc. Below the
+        # agent's own best, not the batch's: a row's goal depends on its own maps only (a distributed agent plans
+        # alone; another agent's NaN maps, missing from a step, must not reach it: docs/distribution.md §5)
+        value = np.where(possible >= p.goal_possible, value, value - value.max(axis=(-2, -1), keepdims=True) - 1.0)
         flat = first_maximum(value.reshape(value.shape[:2] + (-1,)))
         rows, cols = np.unravel_index(flat, value.shape[-2:])
         return np.stack([axis[cols], axis[rows]], axis=-1)

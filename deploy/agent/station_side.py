@@ -5,7 +5,9 @@ and builds the beliefs (belief_maps of the agents' states) and the observation i
 
 An agent in the mission that does not answer in time gets a NaN action (the command mapping hovers it) and
 NaN beliefs, and is named in `missing`; `heard` keeps what every agent heard in every round, `fresh` the agents
-that came back with an empty belief: a replay needs all three to compute the same (docs/distribution.md §4).
+that came back with an empty belief: a replay needs all three to compute the same (docs/distribution.md §4). A reply
+that comes after its step's deadline is too late for the flight, not for the log: its node ran the step's rounds,
+and `late_answers` hands it to the recorder, so a replay runs them too (docs/distribution.md §5).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from cfswarm.consensus.zenoh_transport import STATION, FlightBus, Sealed, ZenohS
 from cfswarm.deploy.agent.protocol import AgentReply, ProtocolError, StepBroadcast
 from cfswarm.deploy.config import FlightConfig
 from cfswarm.deploy.station.belief import Beliefs, CommGraph, belief_maps, blank_agents, team_size
-from cfswarm.deploy.station.planner import PolicyPipeline, StepInputs
+from cfswarm.deploy.station.planner import LateAnswer, PolicyPipeline, StepInputs
 from cfswarm.deploy.station.sensing import SensorReadings
 from cfswarm.policy.env import EnvConfig
 from cfswarm.policy.interface import Policy
@@ -42,6 +44,8 @@ class DistributedPipeline(PolicyPipeline):
         self._replies: dict[int, dict[int, AgentReply]] = {}
         self._arrived = threading.Condition()
         self._current = -1
+        self._closed = -1  # the last step whose replies decide() took: a reply to it or an earlier step is late
+        self._late: list[AgentReply] = []  # late replies that late_answers() has not handed over yet
         self._awaited: set[int] = set()  # the mission agents whose replies decide() waits for
         self.bus = FlightBus(settings, STATION, range(self.n))
         try:
@@ -70,8 +74,9 @@ class DistributedPipeline(PolicyPipeline):
             self.bus.count_rejection("sender_mismatch")
             return
         with self._arrived:
-            if reply.step < self._current:
-                self.bus.count_rejection("late")
+            if reply.step <= self._closed:
+                self.bus.count_rejection("late")  # for the flight; the log still records it (late_answers)
+                self._late.append(reply)
                 return
             self._replies.setdefault(reply.step, {})[reply.agent] = reply
             if reply.step == self._current and self._awaited <= self._replies[reply.step].keys():
@@ -92,6 +97,7 @@ class DistributedPipeline(PolicyPipeline):
                     break
                 self._arrived.wait(left)
             replies = dict(self._replies.get(step, {}))
+            self._closed = step
         replies = {agent: reply for agent, reply in replies.items() if self._valid_state(reply)}
         self.missing[step] = tuple(sorted(set(range(self.n)) - replies.keys()))
         self.fresh[step] = tuple(sorted(a for a, r in replies.items() if r.fresh and step > 0))
@@ -112,6 +118,29 @@ class DistributedPipeline(PolicyPipeline):
         for agent, reply in replies.items():
             actions[agent] = reply.action
         return beliefs, observation, actions, None
+
+    def late_answers(self) -> tuple[LateAnswer, ...]:
+        """The replies that came after their step's deadline since the last call, in arrival order."""
+        with self._arrived:
+            late, self._late = self._late, []
+        answers = []
+        for reply in late:
+            if not self._valid_state(reply):
+                continue
+            message = GPStateMessage.decode(reply.state)
+            by_round = {r.round_index: r.heard for r in reply.rounds}
+            answers.append(
+                LateAnswer(
+                    reply.step,
+                    reply.agent,
+                    tuple(by_round.get(r, ()) for r in range(self.gp.consensus_rounds)),
+                    reply.fresh and reply.step > 0,  # as decide() reads it: the first step is fresh for all
+                    message.sample_count,
+                    message.matrix(),
+                    message.vector,
+                )
+            )
+        return tuple(answers)
 
     def _valid_state(self, reply: AgentReply) -> bool:
         try:

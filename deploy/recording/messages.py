@@ -173,6 +173,22 @@ class GpState:
 
 
 @dataclass(frozen=True)
+class GpLateAnswer:
+    """an agent's answer to a distributed step that came after the step's deadline, recorded on the tick it came:
+    the step flew without it (NaN in /gp/state), but the agent's node ran the step's rounds, and replay runs them
+    too from `heard` (docs/distribution.md §5)"""
+
+    t_ns: int
+    step: int  # the step it answers
+    agent: str
+    heard: list[list[int]]  # senders heard per round
+    fresh: bool  # its first step after a restart: an empty belief
+    samples: int  # its GP state after the step's rounds
+    matrix_upper: PackedArray
+    vector: PackedArray
+
+
+@dataclass(frozen=True)
 class RadioStats:
     """one radio over the last second (virtual lab): transactions/s against the budget, share of time busy,
     broadcasts, stream packets dropped or late, requests delayed (docs/radio-model.md §4)"""
@@ -246,6 +262,7 @@ MESSAGE_TYPES: Mapping[str, type] = types.MappingProxyType(
         "/telemetry": TelemetryMessage,
         "/tracker": TrackerHealth,
         "/gp/state": GpState,
+        "/gp/late": GpLateAnswer,
         "/radio/stats": RadioStats,
         "/run": RunMessage,
         "/script/commands": ScriptStep,

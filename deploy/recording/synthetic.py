@@ -296,6 +296,20 @@ class SyntheticFlight:
                 },
             ),
             (
+                topics.GP_LATE,
+                t_ns,
+                {  # as if the first agent's answer to the previous step came late (docs/distribution.md §5)
+                    "t_ns": t_ns,
+                    "step": max(step - 1, 0),
+                    "agent": self.names[0],
+                    "heard": [list(range(1, len(self.names)))],
+                    "fresh": False,
+                    "samples": step,
+                    "matrix_upper": np.zeros(terms * (terms + 1) // 2),
+                    "vector": np.zeros(terms),
+                },
+            ),
+            (
                 topics.SCENE,
                 t_ns,
                 topics.scene_message(

@@ -69,6 +69,7 @@ SETPOINT = "/setpoint"
 TELEMETRY = "/telemetry"
 TRACKER = "/tracker"
 GP_STATE = "/gp/state"
+GP_LATE = "/gp/late"  # a distributed step's answer that came after its deadline (docs/distribution.md §5)
 RADIO_STATS = "/radio/stats"
 RUN = "/run"
 SCRIPT_COMMANDS = "/script/commands"  # a script's flight only (docs/script-api.md §3)
@@ -108,6 +109,7 @@ _SCHEMA_NAMES = {
     TELEMETRY: "cfswarm.Telemetry",
     TRACKER: "cfswarm.TrackerHealth",
     GP_STATE: "cfswarm.GpState",
+    GP_LATE: "cfswarm.GpLateAnswer",
     RADIO_STATS: "cfswarm.RadioStats",
     RUN: "cfswarm.Run",
     SCRIPT_COMMANDS: "cfswarm.ScriptStep",

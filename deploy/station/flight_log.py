@@ -27,6 +27,7 @@ from cfswarm.mocap.tracker import AgentTrack
 
 if TYPE_CHECKING:
     from cfswarm.deploy.station.loop import PolicyStep, TickOutput
+    from cfswarm.deploy.station.planner import LateAnswer
 
 OPERATOR_SOURCE = "operator"  # the request for every vehicle; "operator/<vehicle>" the one for that vehicle
 
@@ -82,8 +83,25 @@ def setpoint_message(t_ns: int, names: list[str], setpoints: Sequence[Setpoint])
     return {"t_ns": t_ns, "agents": {names[s.agent]: setpoint_dict(s) for s in setpoints}}
 
 
-def read_distributed_records(pipeline, names: list[str], gp_states) -> None:
-    """The inverse of StepExchange.agent_record over a log's GP_STATE messages, into the pipeline that replays them."""
+def late_answer_message(t_ns: int, names: list[str], late: "LateAnswer") -> dict:
+    """`/gp/late`: a distributed step's reply that came after the step's deadline (docs/distribution.md §5)."""
+    rows, cols = np.triu_indices(late.matrix.shape[-1])
+    return {
+        "t_ns": t_ns,
+        "step": late.step,
+        "agent": names[late.agent],
+        "heard": [list(senders) for senders in late.heard],
+        "fresh": late.fresh,
+        "samples": late.samples,
+        "matrix_upper": late.matrix[rows, cols],
+        "vector": late.vector.copy(),
+    }
+
+
+def read_distributed_records(pipeline, names: list[str], gp_states, late_answers=()) -> None:
+    """The inverse of StepExchange.agent_record over a log's GP_STATE messages, into the pipeline that replays them;
+    then its GP_LATE messages: an agent that was missing from a step ran the step's rounds all the same, so the
+    replay's node runs them too (docs/distribution.md §5)."""
     for state in gp_states:
         step = int(state["step"])
         for i, name in enumerate(names):
@@ -97,6 +115,15 @@ def read_distributed_records(pipeline, names: list[str], gp_states) -> None:
                 pipeline.missing[step] = (*pipeline.missing.get(step, ()), i)
             if record["fresh"]:
                 pipeline.fresh[step] = (*pipeline.fresh.get(step, ()), i)
+    for late in late_answers:
+        if late["agent"] not in names:  # as above: only the configuration's vehicles replay
+            continue
+        step, i = int(late["step"]), names.index(late["agent"])
+        pipeline.heard.setdefault(step, {}).update(
+            {(r, i): tuple(int(j) for j in senders) for r, senders in enumerate(late["heard"])}
+        )
+        if late["fresh"]:
+            pipeline.fresh[step] = (*pipeline.fresh.get(step, ()), i)
 
 
 def setpoint_dict(setpoint) -> dict:
@@ -186,6 +213,8 @@ class StationRecorder:
             self._record_step(t, output.policy_step, output.tracks)
         if output.setpoints:
             self.write(topics.SETPOINT, t, setpoint_message(t, self.names, output.setpoints))
+        for late in output.late_answers:
+            self.write(topics.GP_LATE, t, late_answer_message(t, self.names, late))
         if t >= self._next_pose_ns and cfg.records("scene"):
             self._next_pose_ns = t + self._pose_period_ns
             tracked = {

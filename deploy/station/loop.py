@@ -37,6 +37,7 @@ from cfswarm.deploy.station.phases import (
 from cfswarm.deploy.station.safety import AgentHealthInput, SafeSetpoints, Verdict, assess_health, filter_velocities
 from cfswarm.deploy.station.planner import (
     InlinePlanner,
+    LateAnswer,
     LivePlanner,
     Plan,
     PolicyPipeline,
@@ -132,6 +133,7 @@ class TickOutput:
     setpoints: tuple[Setpoint, ...]
     keep_alive: bool
     events: tuple[StationEvent, ...]
+    late_answers: tuple[LateAnswer, ...] = ()  # a distributed step's replies that came after its deadline
 
 
 class StepClock:
@@ -368,6 +370,7 @@ class Station:
             streaming.setpoints,
             streaming.keep_alive,
             tuple(events),
+            self.planner.pipeline.late_answers(),
         )
         if self.recorder is not None:
             self.recorder.record(inputs, output)

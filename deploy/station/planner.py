@@ -59,6 +59,21 @@ class StepExchange:
 
 
 @dataclass(frozen=True)
+class LateAnswer:
+    """An agent's answer to a distributed step that came after the step's deadline (docs/distribution.md §5). The
+    step flew without it (the agent was `missing`), but the agent's node ran the step's rounds and goes on from
+    their result: a replay runs its node through them from `heard`, so the log records it when it comes."""
+
+    step: int
+    agent: int
+    heard: tuple[tuple[int, ...], ...]  # senders heard, per round
+    fresh: bool  # its first step after a restart: its belief began empty
+    samples: int  # its GP state after the rounds
+    matrix: np.ndarray  # (E, E)
+    vector: np.ndarray  # (E,)
+
+
+@dataclass(frozen=True)
 class Plan:
     """The outputs of one policy step's stages."""
 
@@ -112,6 +127,10 @@ class PolicyPipeline:
     def lost_agents(self) -> frozenset[int]:
         """Every agent runs in this process: none can be lost."""
         return frozenset()
+
+    def late_answers(self) -> tuple[LateAnswer, ...]:
+        """The answers that came after their step's deadline since the last call: none in this process."""
+        return ()
 
     def decide(self, inputs: StepInputs, readings: SensorReadings, graph: CommGraph):
         """consensus -> observation -> policy, every agent in this process. A distributed flight's agents run

@@ -43,7 +43,14 @@ from cfswarm.deploy.station.planner import StepTiming
 from cfswarm.deploy.station.runner import make_policy, policy_fingerprint
 from cfswarm.mocap.frame import frame_from_dict
 
-INPUT_TOPICS = (topics.TRACKER, topics.MOCAP_FRAME, topics.TELEMETRY, topics.EVENTS, topics.SCRIPT_COMMANDS)
+INPUT_TOPICS = (
+    topics.TRACKER,
+    topics.MOCAP_FRAME,
+    topics.TELEMETRY,
+    topics.EVENTS,
+    topics.SCRIPT_COMMANDS,
+    topics.GP_LATE,
+)
 CHECKED_TOPICS = (topics.GP_STATE, topics.ACTION, topics.SETPOINT)
 
 
@@ -226,11 +233,13 @@ def replay(path: str | Path, verify: bool = True) -> ReplayReport:
     ]
     policy, environment = _policy(path, cfg, seeds, flown[0] if flown else "", by_time)
     station = Station(cfg, policy, seeds, environment, step_timings=_step_timings(path, by_time))
-    # a distributed flight: what each agent heard, and who did not answer (docs/distribution.md §4)
+    # a distributed flight: what each agent heard, who did not answer, and what the late answers heard
+    # (docs/distribution.md §4-5)
     read_distributed_records(
         station.planner.pipeline,
         station.names,
         [state for messages in by_time.values() for state in messages.get(topics.GP_STATE, ())],
+        [late for messages in by_time.values() for late in messages.get(topics.GP_LATE, ())],
     )
     if flown and flown[0] != policy_fingerprint(policy):
         report.policy_changed = f"flown: {flown[0]}, now: {policy_fingerprint(policy)}"

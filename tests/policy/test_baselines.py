@@ -69,6 +69,22 @@ def _observation(positions, mean=None):
     )
 
 
+def test_an_agents_action_depends_on_its_own_maps_only():
+    """A distributed agent plans with its own maps in every row (docs/distribution.md §5); the station's replay plans
+    every agent at once, with NaN maps for one missing from the step: agent 0 must get the same action both ways."""
+    mean, std = maps_after_a_pass([5.0, 5.0])  # the path is ruled out: the explore value shifts those pixels down
+    positions, adjacency = np.array([[0.0, -0.3], [0.2, 0.3]]), ~np.eye(2, dtype=bool)
+
+    def act(means, stds):
+        obs = build_observation(means, stds, positions, np.zeros((2, 2)), adjacency, np.zeros((0, 2)), SPEC)
+        return ClassicalSearchTrackPolicy().act(obs)
+
+    alone = act(np.stack([mean, mean]), np.stack([std, std]))
+    with_a_missing_neighbour = act(np.stack([mean, np.full_like(mean, np.nan)]), np.stack([std, np.nan * std]))
+    assert np.all(np.isfinite(alone)) and np.abs(alone[0]).max() > 0.01
+    assert np.array_equal(with_a_missing_neighbour[0], alone[0]), (with_a_missing_neighbour, alone)
+
+
 def test_hungarian_sends_each_agent_to_a_different_candidate():
     gx, gy = np.meshgrid(SPEC.pixel_centres(), SPEC.pixel_centres())
 

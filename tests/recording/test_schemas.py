@@ -73,8 +73,9 @@ def test_every_json_topic_has_a_message_class():
 
 
 def test_every_recorded_message_validates_against_its_generated_schema(recorded):
-    # radio stats: the next test; a script's commands: tests/api/test_script_replay.py
-    assert set(recorded) == set(topics.JSON_TOPICS) - {topics.RADIO_STATS, topics.SCRIPT_COMMANDS}
+    # radio stats: the next test; a script's commands: tests/api/test_script_replay.py; a late answer of a
+    # distributed step: tests/distributed/test_late_answer.py
+    assert set(recorded) == set(topics.JSON_TOPICS) - {topics.RADIO_STATS, topics.SCRIPT_COMMANDS, topics.GP_LATE}
     for topic, messages in recorded.items():
         validator = _validator(topic)
         for message in messages:

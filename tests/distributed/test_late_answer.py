@@ -1,0 +1,190 @@
+"""A reply that comes after its step's deadline (docs/distribution.md §5): the step flies without it (NaN, `missing`),
+the log records it as a /gp/late message, and the in-process replay, given the log's records, runs the late agent's
+node through the rounds it did run: GP states, actions and observations bit for bit, the late state included.
+The slow agent is one the test holds back, so nothing rests on timing luck."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+
+import jsonschema
+import numpy as np
+import pytest
+
+from cfswarm.consensus.zenoh_transport import write_flight_key
+from cfswarm.deploy.agent.process import Agent
+from cfswarm.deploy.agent.protocol import AgentReply, StepBroadcast
+from cfswarm.deploy.agent.settings import participant_settings
+from cfswarm.deploy.agent.station_side import DistributedPipeline
+from cfswarm.deploy.config import default_dry_run_config_path, load_config
+from cfswarm.deploy.recording import topics
+from cfswarm.deploy.recording.reader import decode_json
+from cfswarm.deploy.recording.recorder import encode_json
+from cfswarm.deploy.station.flight_log import late_answer_message, read_distributed_records
+from cfswarm.deploy.station.loop import Seeds
+from cfswarm.deploy.station.planner import PolicyPipeline, StepInputs
+from cfswarm.deploy.station.runner import make_policy
+
+SLOW, HELD_STEP, STEPS = 1, 2, 5
+
+
+class HeldAgent(Agent):
+    """An agent whose reply to one step waits for the test's word: it runs the step's rounds on time (its neighbours
+    hear it), but its answer reaches the station after the step's deadline."""
+
+    def __init__(self, *args, held: dict[int, threading.Event], **kwargs):
+        super().__init__(*args, **kwargs)
+        self.held = held
+
+    def step(self, broadcast: StepBroadcast) -> AgentReply:
+        reply = super().step(broadcast)
+        gate = self.held.get(broadcast.step)
+        if gate is not None:
+            assert gate.wait(30.0), "the test never released the held reply"
+        return reply
+
+
+@pytest.fixture
+def cfg(tmp_path):
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    write_flight_key(tmp_path / "flight.key")
+    text = (
+        default_dry_run_config_path().read_text()
+        + (
+            f'\n[distribution]\nmode = "zenoh"\nkey_file = "{tmp_path / "flight.key"}"\n'
+            f'station = "tcp/127.0.0.1:{port}"\nprefix = "cfswarm/test-late-{port}"\n'
+            "round_deadline_s = 1.0\nreply_deadline_s = 0.1\n"  # a loaded machine keeps the rounds; the held step waits 1.1 s
+        )
+    )
+    (tmp_path / "late.toml").write_text(text)
+    return load_config(tmp_path / "late.toml")
+
+
+def step_inputs(step: int, n: int) -> StepInputs:
+    rng = np.random.default_rng(200 + step)
+    return StepInputs(
+        step,
+        1_000_000_000 + step * 200_000_000,
+        rng.uniform(-0.4, 0.4, (n, 2)),  # close together: every agent hears the others
+        np.ones(n, dtype=bool),
+        rng.uniform(-0.05, 0.05, (n, 2)),
+    )
+
+
+def start_agents(cfg, seeds: Seeds, held: threading.Event) -> list[Agent]:
+    """Every agent of `cfg` on its own Zenoh session in this process (each waits for the others to join)."""
+    agents: list[Agent | BaseException | None] = [None] * len(cfg.vehicles)
+
+    def build(i: int) -> None:
+        try:
+            policy, environment = make_policy(cfg, seeds.policy)
+            settings = participant_settings(cfg, station=False)
+            if i == SLOW:
+                agents[i] = HeldAgent(cfg, i, policy, environment, settings, seeds.policy, held={HELD_STEP: held})
+            else:
+                agents[i] = Agent(cfg, i, policy, environment, settings, seeds.policy)
+        except BaseException as error:  # noqa: BLE001 - reported below, on the test's thread
+            agents[i] = error
+
+    builders = [threading.Thread(target=build, args=(i,)) for i in range(len(agents))]
+    for builder in builders:
+        builder.start()
+    for builder in builders:
+        builder.join(60.0)
+    built = [a for a in agents if isinstance(a, Agent)]
+    if len(built) != len(agents):
+        for agent in built:
+            agent.close()
+        raise AssertionError(f"agents did not start: {agents}")
+    return built
+
+
+def replayed(cfg, seeds: Seeds, states, late_answers) -> tuple[list, tuple[np.ndarray, np.ndarray]]:
+    """The in-process pipeline given a log's records: its plans, and the late agent's own row after the held step
+    (which the step's record blanks) in the log's form: (matrix_upper, vector)."""
+    names = [v.name for v in cfg.vehicles]
+    policy, environment = make_policy(cfg, seeds.policy)
+    replay = PolicyPipeline(cfg, policy, environment, seeds.sensor)
+    read_distributed_records(replay, names, states, late_answers)
+    plans, late_row = [], None
+    for step in range(STEPS):
+        plans.append(replay.plan(step_inputs(step, len(names))))
+        if step == HELD_STEP:
+            matrix = replay.consensus.sums.matrix[SLOW]
+            late_row = (matrix[np.triu_indices(len(matrix))], replay.consensus.sums.vector[SLOW].copy())
+    return plans, late_row
+
+
+def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(cfg):
+    names = [v.name for v in cfg.vehicles]
+    n = len(names)
+    seeds = Seeds.from_mission_seed(cfg.mission.seed)
+    policy, environment = make_policy(cfg, seeds.policy)
+    station = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
+    held, stop = threading.Event(), threading.Event()
+    agents: list[Agent] = []
+    runners: list[threading.Thread] = []
+    plans, late_messages = [], []
+    try:
+        agents = start_agents(cfg, seeds, held)
+        runners = [threading.Thread(target=agent.run, args=(stop,), daemon=True) for agent in agents]
+        for runner in runners:
+            runner.start()
+        assert station.wait_for_agents(30.0), f"members: {sorted(station.bus.members())}"
+        for step in range(STEPS):
+            plans.append(station.plan(step_inputs(step, n)))
+            # what the loop does on every tick: the late answers go to the log as they come
+            late_messages += [late_answer_message(0, names, late) for late in station.late_answers()]
+            if step == HELD_STEP:
+                assert station.missing[step] == (SLOW,)
+                held.set()
+                for _ in range(500):  # the held reply is on its way: a tick records it
+                    late_messages += [late_answer_message(0, names, late) for late in station.late_answers()]
+                    if late_messages:
+                        break
+                    stop.wait(0.02)
+    finally:
+        stop.set()
+        held.set()
+        for runner in runners:
+            runner.join(10.0)
+        for agent in agents:
+            agent.close()
+        station.close()
+    assert all(station.missing[s] == () for s in range(STEPS) if s != HELD_STEP), station.missing
+    assert np.all(np.isnan(plans[HELD_STEP].actions[SLOW])) and np.all(np.isnan(plans[HELD_STEP].beliefs.vectors[SLOW]))
+    assert [(m["step"], m["agent"]) for m in late_messages] == [(HELD_STEP, names[SLOW])], late_messages
+    assert late_messages[0]["heard"] != [[]], late_messages[0]  # it merged its neighbours: a replay must know whom
+
+    # the log's form: encoded as the recorder writes it, valid under the topic's schema, decoded as replay reads it
+    schema = json.loads(topics.JSON_TOPICS[topics.GP_LATE].schema_json())
+    jsonschema.validate(json.loads(encode_json(late_messages[0])), schema)
+    late_read = [decode_json(encode_json(message)) for message in late_messages]
+    states_read = [
+        decode_json(
+            encode_json({"step": p.step, "agents": {a: p.exchange.agent_record(i) for i, a in enumerate(names)}})
+        )
+        for p in plans
+    ]
+
+    again, late_row = replayed(cfg, seeds, states_read, late_read)
+    assert np.array_equal(late_row[0], late_read[0]["matrix_upper"]) and np.array_equal(
+        late_row[1], late_read[0]["vector"]
+    )
+    for step, (flown, plan) in enumerate(zip(plans, again)):
+        for field in ("matrices", "vectors", "mean", "std", "samples"):
+            assert np.array_equal(getattr(plan.beliefs, field), getattr(flown.beliefs, field), equal_nan=True), (
+                step,
+                field,
+            )
+        assert np.array_equal(plan.actions, flown.actions, equal_nan=True), (step, plan.actions, flown.actions)
+        assert np.array_equal(plan.observation.images, flown.observation.images, equal_nan=True), step
+
+    # without the late answer (the reply dropped, as before) the late agent's node misses its rounds: a divergence
+    without, _ = replayed(cfg, seeds, states_read, ())
+    after = HELD_STEP + 1
+    assert not np.array_equal(without[after].beliefs.vectors[SLOW], plans[after].beliefs.vectors[SLOW])
