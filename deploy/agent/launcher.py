@@ -2,7 +2,10 @@
 
 The launcher writes, in a private temporary folder, a new flight key and the flight configuration with a loopback
 `[distribution]` section (mode zenoh, the station on a free loopback port, a fresh prefix), starts the agents,
-and on exit stops them (SIGTERM, then SIGKILL) and removes the folder, key included.
+and on exit stops them (SIGTERM, then SIGKILL) and removes the folder, key included. The dry-run enters it once
+its virtual lab is up, and the agents run at a lower CPU priority than the lab and the station: on a loaded
+machine an agent that misses a step hovers its vehicle for that step (and the log keeps its late answer), a
+starved virtual radio or mocap emulator loses vehicles.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from cfswarm.consensus.zenoh_transport import write_flight_key
 from cfswarm.deploy.config import DistributionConfig, FlightConfig, config_to_dict
 
 STOP_WAIT_S = 10.0
+AGENT_NICENESS = 5  # `cfswarm agent --nice`: below the station and the virtual lab, well above a nice-19 batch job
 
 
 def free_loopback_port() -> int:
@@ -34,7 +38,8 @@ def free_loopback_port() -> int:
 
 
 def agent_command(config: Path, name: str) -> list[str]:
-    return [str(Path(sys.executable).with_name("cfswarm")), "agent", str(config), "--name", name]
+    cfswarm = str(Path(sys.executable).with_name("cfswarm"))
+    return [cfswarm, "agent", str(config), "--name", name, "--nice", str(AGENT_NICENESS)]
 
 
 @contextlib.contextmanager

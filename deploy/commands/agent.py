@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -26,9 +27,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seed", type=integer(0), default=None, help="the flight's mission seed (default: the config's)"
     )
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--nice",
+        type=integer(0, 19),
+        default=0,
+        metavar="N",
+        help="lower this process's CPU priority by N (os.nice) before it starts: agents sharing a machine with the "
+        "station yield to it (cfswarm dry-run --distributed uses 5)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    os.nice(args.nice)  # first: the imports and the policy's loading below are most of an agent's start-up CPU
     from cfswarm.consensus.zenoh_transport import DistributionError
     from cfswarm.deploy.agent.process import Agent
     from cfswarm.deploy.agent.settings import participant_settings

@@ -74,23 +74,28 @@ def run(args: argparse.Namespace) -> int:
     )
 
     def flight(lab_cfg, source, swarm, signals, lab):
-        lab_cfg = dataclasses.replace(lab_cfg, distribution=cfg.distribution)  # the agents' endpoints and key
-        summary = fly(
-            lab_cfg,
-            swarm,
-            source,
-            "dry-run",
-            Path(args.log) if args.log else None,
-            config_text=path.read_text(),
-            show_view=not args.no_view and sys.stdout.isatty(),
-            signals=signals,
-            confirm_takeoff=go_no_go("dry-run", args.yes),
-            keys=True,
-            name=args.name or "",
-            note=args.note or "",
-            live=live,
-            radio_stats=lab.swarm.radio_stats if lab.swarm is not None else None,
-        )
+        # The agents start once the virtual lab is up (49 of them starting beside it made its NatNet emulator and
+        # the radio connects miss their limits) and at a lower priority (launcher.AGENT_NICENESS); the station
+        # still waits for every one of them to join before takeoff.
+        with agents as (distributed, processes):
+            if processes:
+                print(f"{len(processes)} agent processes over Zenoh on loopback ({distributed.distribution.station})")
+            summary = fly(
+                dataclasses.replace(lab_cfg, distribution=distributed.distribution),  # the agents' endpoints and key
+                swarm,
+                source,
+                "dry-run",
+                Path(args.log) if args.log else None,
+                config_text=path.read_text(),
+                show_view=not args.no_view and sys.stdout.isatty(),
+                signals=signals,
+                confirm_takeoff=go_no_go("dry-run", args.yes),
+                keys=True,
+                name=args.name or "",
+                note=args.note or "",
+                live=live,
+                radio_stats=lab.swarm.radio_stats if lab.swarm is not None else None,
+            )
         # With safety.estop_watchdog armed, closing the links ends the keep-alives, so every landed virtual
         # Crazyflie's e-stop watchdog fires (the firmware cannot disarm it): expected, not worth a warning.
         logging.getLogger("cfswarm.deploy.virtual").setLevel(logging.ERROR)
@@ -101,8 +106,5 @@ def run(args: argparse.Namespace) -> int:
         from cfswarm.deploy.agent.launcher import local_agents
 
         agents = local_agents(cfg, Path.cwd())
-    with agents as (cfg, processes):
-        if processes:
-            print(f"{len(processes)} agent processes over Zenoh on loopback ({cfg.distribution.station})")
-        summary = run_session("dry-run", cfg, flight, virtual=True)
+    summary = run_session("dry-run", cfg, flight, virtual=True)
     return summary if isinstance(summary, ExitCode) else print_summary(summary)

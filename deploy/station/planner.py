@@ -50,11 +50,14 @@ class StepExchange:
     fresh: tuple[int, ...]
 
     def agent_record(self, agent: int) -> dict[str, object]:
-        """Agent i's part of the step's /gp/state record."""
+        """Agent i's part of the step's /gp/state record. A missing agent's heard sets are empty and it is not fresh,
+        as the station knew it when the step flew: a replay that knows more from its late answer (/gp/late) writes
+        the same."""
+        missing = agent in self.missing
         return {
-            "heard": [list(self.heard.get((r, agent), ())) for r in range(self.rounds)],
-            "missing": agent in self.missing,
-            "fresh": agent in self.fresh,
+            "heard": [[] if missing else list(self.heard.get((r, agent), ())) for r in range(self.rounds)],
+            "missing": missing,
+            "fresh": not missing and agent in self.fresh,
         }
 
 

@@ -183,6 +183,8 @@ def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(
             )
         assert np.array_equal(plan.actions, flown.actions, equal_nan=True), (step, plan.actions, flown.actions)
         assert np.array_equal(plan.observation.images, flown.observation.images, equal_nan=True), step
+        # and the step's /gp/state record replays as recorded: the late agent missing, its heard sets unknown then
+        assert [plan.exchange.agent_record(i) for i in range(n)] == [flown.exchange.agent_record(i) for i in range(n)]
 
     # without the late answer (the reply dropped, as before) the late agent's node misses its rounds: a divergence
     without, _ = replayed(cfg, seeds, states_read, ())
