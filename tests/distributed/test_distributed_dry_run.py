@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from cfswarm.deploy.agent.launcher import AGENT_NICENESS
 from cfswarm.deploy.config import default_dry_run_config_path
 
 pytestmark = pytest.mark.slow
@@ -94,6 +95,9 @@ def test_a_killed_agent_lands_its_vehicle_the_others_fly_on_and_the_flight_repla
             time.sleep(4.0)  # into the mission (takeoff 2 s, the first policy steps)
             victim = agent_of(flight.pid, "cf3")
             assert victim is not None, out.read_text()
+            # the launcher's agents yield the CPU to the station and the virtual lab (docs/distribution.md §5)
+            niced = min(os.getpriority(os.PRIO_PROCESS, 0) + AGENT_NICENESS, 19)
+            assert os.getpriority(os.PRIO_PROCESS, victim) == niced
             os.kill(victim, signal.SIGKILL)
             flight.wait(180)
         finally:
