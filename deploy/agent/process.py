@@ -4,7 +4,9 @@ copy of the policy (docs/distribution.md §5).
 Each policy step the station publishes a StepBroadcast; the agent runs, for its own row, the stages the
 in-process pipeline runs for every agent (fuse_own_reading, consensus_rounds, belief_maps, build_observation,
 act) and publishes an AgentReply with its raw action, its state and what it heard. A backlog of steps is
-skipped to the newest one: an old step's action is of no use to anyone.
+skipped to the newest one: an old step's action is of no use to anyone. A skipped step's reading is still fused
+and answered (no rounds, no action): the station records that answer, too late for the flight, so a replay
+fuses the same readings (docs/distribution.md §5).
 """
 
 from __future__ import annotations
@@ -97,7 +99,7 @@ class Agent:
     def step(self, broadcast: StepBroadcast) -> AgentReply:
         """This agent's row of PolicyPipeline.decide for one step (without the shield: the station's)."""
         readings, graph, i = broadcast.readings, broadcast.graph, self.index
-        fresh = self.steps == 0
+        fresh = self.steps + self.skipped == 0
         team = team_size(graph)
         fuse_own_reading(self.node, readings, team)
         rounds = []
@@ -132,15 +134,24 @@ class Agent:
             broadcast.step, i, (float(actions[i, 0]), float(actions[i, 1])), state, tuple(rounds), fresh, error
         )
 
+    def skip(self, broadcast: StepBroadcast) -> AgentReply:
+        """A step this agent is too far behind for: its own reading fused (its next steps build on it), no rounds
+        (its neighbours have excluded it by now), no action."""
+        fresh = self.steps + self.skipped == 0
+        fuse_own_reading(self.node, broadcast.readings, team_size(broadcast.graph))
+        self.skipped += 1
+        state = self.node.to_message(broadcast.t_ns).encode()
+        return AgentReply(broadcast.step, self.index, (float("nan"), float("nan")), state, (), fresh)
+
     def run(self, stop: threading.Event) -> AgentStats:
         while not stop.is_set():
             try:
                 broadcast = self._inbox.get(timeout=0.1)
             except queue.Empty:
                 continue
-            while not self._inbox.empty():  # behind: answer the newest step only
+            while not self._inbox.empty():  # behind: act on the newest step only
+                self.bus.put("action", broadcast.step, 0, self.skip(broadcast).encode())
                 broadcast = self._inbox.get_nowait()
-                self.skipped += 1
             reply = self.step(broadcast)
             self.bus.put("action", broadcast.step, 0, reply.encode())
         return AgentStats(self.steps, self.skipped, dict(self.bus.rejected))

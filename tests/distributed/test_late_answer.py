@@ -1,7 +1,8 @@
 """A reply that comes after its step's deadline (docs/distribution.md §5): the step flies without it (NaN, `missing`),
 the log records it as a /gp/late message, and the in-process replay, given the log's records, runs the late agent's
-node through the rounds it did run: GP states, actions and observations bit for bit, the late state included.
-The slow agent is one the test holds back, so nothing rests on timing luck."""
+node through the rounds it did run: GP states, actions and observations bit for bit, the late state included. The
+agent, by then a step further behind, skips the next step (its reading fused, answered without rounds, late too)
+and acts on the newest. The slow agent is one the test holds back, so nothing rests on timing luck."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from cfswarm.consensus.zenoh_transport import write_flight_key
+from cfswarm.consensus.zenoh_transport import Sealed, write_flight_key
 from cfswarm.deploy.agent.process import Agent
 from cfswarm.deploy.agent.protocol import AgentReply, StepBroadcast
 from cfswarm.deploy.agent.settings import participant_settings
@@ -27,22 +28,28 @@ from cfswarm.deploy.station.loop import Seeds
 from cfswarm.deploy.station.planner import PolicyPipeline, StepInputs
 from cfswarm.deploy.station.runner import make_policy
 
-SLOW, HELD_STEP, STEPS = 1, 2, 5
+SLOW, HELD_STEP, STEPS = 1, 2, 6
+SKIPPED_STEP = HELD_STEP + 1
 
 
 class HeldAgent(Agent):
-    """An agent whose reply to one step waits for the test's word: it runs the step's rounds on time (its neighbours
-    hear it), but its answer reaches the station after the step's deadline."""
+    """An agent whose reply to HELD_STEP waits until the broadcasts of the next two steps are in: it runs the step's
+    rounds on time (its neighbours hear it), but its answer reaches the station after the step's deadline, and it
+    is then too far behind for the next step."""
 
-    def __init__(self, *args, held: dict[int, threading.Event], **kwargs):
+    def __init__(self, *args, **kwargs):
+        self.caught_up = threading.Event()
         super().__init__(*args, **kwargs)
-        self.held = held
+
+    def _on_broadcast(self, sealed: Sealed) -> None:
+        super()._on_broadcast(sealed)
+        if sealed.step >= SKIPPED_STEP + 1:
+            self.caught_up.set()
 
     def step(self, broadcast: StepBroadcast) -> AgentReply:
         reply = super().step(broadcast)
-        gate = self.held.get(broadcast.step)
-        if gate is not None:
-            assert gate.wait(30.0), "the test never released the held reply"
+        if broadcast.step == HELD_STEP:
+            assert self.caught_up.wait(30.0), "the station never published the steps after the held one"
         return reply
 
 
@@ -52,13 +59,10 @@ def cfg(tmp_path):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     write_flight_key(tmp_path / "flight.key")
-    text = (
-        default_dry_run_config_path().read_text()
-        + (
-            f'\n[distribution]\nmode = "zenoh"\nkey_file = "{tmp_path / "flight.key"}"\n'
-            f'station = "tcp/127.0.0.1:{port}"\nprefix = "cfswarm/test-late-{port}"\n'
-            "round_deadline_s = 1.0\nreply_deadline_s = 0.1\n"  # a loaded machine keeps the rounds; the held step waits 1.1 s
-        )
+    text = default_dry_run_config_path().read_text() + (
+        f'\n[distribution]\nmode = "zenoh"\nkey_file = "{tmp_path / "flight.key"}"\n'
+        f'station = "tcp/127.0.0.1:{port}"\nprefix = "cfswarm/test-late-{port}"\n'
+        "round_deadline_s = 0.6\nreply_deadline_s = 0.1\n"  # a loaded machine keeps the rounds; a held step waits 0.7 s
     )
     (tmp_path / "late.toml").write_text(text)
     return load_config(tmp_path / "late.toml")
@@ -75,7 +79,7 @@ def step_inputs(step: int, n: int) -> StepInputs:
     )
 
 
-def start_agents(cfg, seeds: Seeds, held: threading.Event) -> list[Agent]:
+def start_agents(cfg, seeds: Seeds) -> list[Agent]:
     """Every agent of `cfg` on its own Zenoh session in this process (each waits for the others to join)."""
     agents: list[Agent | BaseException | None] = [None] * len(cfg.vehicles)
 
@@ -84,7 +88,7 @@ def start_agents(cfg, seeds: Seeds, held: threading.Event) -> list[Agent]:
             policy, environment = make_policy(cfg, seeds.policy)
             settings = participant_settings(cfg, station=False)
             if i == SLOW:
-                agents[i] = HeldAgent(cfg, i, policy, environment, settings, seeds.policy, held={HELD_STEP: held})
+                agents[i] = HeldAgent(cfg, i, policy, environment, settings, seeds.policy)
             else:
                 agents[i] = Agent(cfg, i, policy, environment, settings, seeds.policy)
         except BaseException as error:  # noqa: BLE001 - reported below, on the test's thread
@@ -125,44 +129,47 @@ def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(
     seeds = Seeds.from_mission_seed(cfg.mission.seed)
     policy, environment = make_policy(cfg, seeds.policy)
     station = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
-    held, stop = threading.Event(), threading.Event()
+    stop = threading.Event()
     agents: list[Agent] = []
     runners: list[threading.Thread] = []
     plans, late_messages = [], []
+
+    def record_late_answers() -> None:  # what the loop does on every tick: the late answers go to the log as they come
+        late_messages.extend(late_answer_message(0, names, late) for late in station.late_answers())
+
     try:
-        agents = start_agents(cfg, seeds, held)
+        agents = start_agents(cfg, seeds)
         runners = [threading.Thread(target=agent.run, args=(stop,), daemon=True) for agent in agents]
         for runner in runners:
             runner.start()
         assert station.wait_for_agents(30.0), f"members: {sorted(station.bus.members())}"
         for step in range(STEPS):
             plans.append(station.plan(step_inputs(step, n)))
-            # what the loop does on every tick: the late answers go to the log as they come
-            late_messages += [late_answer_message(0, names, late) for late in station.late_answers()]
-            if step == HELD_STEP:
-                assert station.missing[step] == (SLOW,)
-                held.set()
-                for _ in range(500):  # the held reply is on its way: a tick records it
-                    late_messages += [late_answer_message(0, names, late) for late in station.late_answers()]
-                    if late_messages:
-                        break
-                    stop.wait(0.02)
+            record_late_answers()
+        for _ in range(500):  # the ticks after the last step
+            if {HELD_STEP, SKIPPED_STEP} <= {m["step"] for m in late_messages}:
+                break
+            stop.wait(0.02)
+            record_late_answers()
     finally:
         stop.set()
-        held.set()
         for runner in runners:
             runner.join(10.0)
         for agent in agents:
             agent.close()
         station.close()
-    assert all(station.missing[s] == () for s in range(STEPS) if s != HELD_STEP), station.missing
+    assert station.missing[HELD_STEP] == station.missing[SKIPPED_STEP] == (SLOW,), station.missing
+    assert all(station.missing[s] == () for s in range(HELD_STEP)), station.missing
     assert np.all(np.isnan(plans[HELD_STEP].actions[SLOW])) and np.all(np.isnan(plans[HELD_STEP].beliefs.vectors[SLOW]))
-    assert [(m["step"], m["agent"]) for m in late_messages] == [(HELD_STEP, names[SLOW])], late_messages
-    assert late_messages[0]["heard"] != [[]], late_messages[0]  # it merged its neighbours: a replay must know whom
+    late_by_step = {m["step"]: m for m in late_messages}
+    assert {m["agent"] for m in late_messages} == {names[SLOW]} and len(late_by_step) == len(late_messages)
+    assert late_by_step[HELD_STEP]["heard"] != [[]], late_messages  # it merged its neighbours: a replay must know whom
+    assert late_by_step[SKIPPED_STEP]["heard"] == [[]], late_messages  # too far behind: fused, no rounds
 
     # the log's form: encoded as the recorder writes it, valid under the topic's schema, decoded as replay reads it
     schema = json.loads(topics.JSON_TOPICS[topics.GP_LATE].schema_json())
-    jsonschema.validate(json.loads(encode_json(late_messages[0])), schema)
+    for message in late_messages:
+        jsonschema.validate(json.loads(encode_json(message)), schema)
     late_read = [decode_json(encode_json(message)) for message in late_messages]
     states_read = [
         decode_json(
@@ -170,11 +177,10 @@ def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(
         )
         for p in plans
     ]
+    held_state = next(m for m in late_read if m["step"] == HELD_STEP)
 
     again, late_row = replayed(cfg, seeds, states_read, late_read)
-    assert np.array_equal(late_row[0], late_read[0]["matrix_upper"]) and np.array_equal(
-        late_row[1], late_read[0]["vector"]
-    )
+    assert np.array_equal(late_row[0], held_state["matrix_upper"]) and np.array_equal(late_row[1], held_state["vector"])
     for step, (flown, plan) in enumerate(zip(plans, again)):
         for field in ("matrices", "vectors", "mean", "std", "samples"):
             assert np.array_equal(getattr(plan.beliefs, field), getattr(flown.beliefs, field), equal_nan=True), (
@@ -185,8 +191,8 @@ def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(
         assert np.array_equal(plan.observation.images, flown.observation.images, equal_nan=True), step
         # and the step's /gp/state record replays as recorded: the late agent missing, its heard sets unknown then
         assert [plan.exchange.agent_record(i) for i in range(n)] == [flown.exchange.agent_record(i) for i in range(n)]
+    assert np.all(again[-1].beliefs.samples[[i for i in range(n) if i not in station.missing[STEPS - 1]]] == STEPS)
 
-    # without the late answer (the reply dropped, as before) the late agent's node misses its rounds: a divergence
-    without, _ = replayed(cfg, seeds, states_read, ())
-    after = HELD_STEP + 1
-    assert not np.array_equal(without[after].beliefs.vectors[SLOW], plans[after].beliefs.vectors[SLOW])
+    # without the late answers (the replies dropped, as before) the late agent's node misses its rounds
+    _, dropped_row = replayed(cfg, seeds, states_read, ())
+    assert not np.array_equal(dropped_row[1], held_state["vector"])
