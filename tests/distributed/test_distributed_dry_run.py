@@ -14,6 +14,9 @@ import pytest
 
 from cfswarm.deploy.agent.launcher import AGENT_NICENESS
 from cfswarm.deploy.config import default_dry_run_config_path
+from cfswarm.deploy.recording import topics
+from cfswarm.deploy.recording.reader import FlightLog
+from cfswarm.deploy.station.exit_codes import ExitCode
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
@@ -56,9 +59,20 @@ def test_a_distributed_dry_run_lands_every_vehicle_and_replays_bit_identically(t
     flown = cfswarm(
         "dry-run", generous_deadlines(tmp_path), "--distributed", "--duration", "2", "--no-view", "--yes", "--log", log
     )
-    assert flown.returncode == 0, flown.stdout + flown.stderr
+    # 8: a loaded machine made an agent miss a step's deadline (it hovered that step); its answer is in the log
+    assert flown.returncode in (ExitCode.COMPLETED, ExitCode.POLICY_FAILED), flown.stdout + flown.stderr
     assert "3 agent processes over Zenoh on loopback (tcp/127.0.0.1:" in flown.stdout
     assert flown.stdout.count(": landed (mission complete at") == 3, flown.stdout
+    with FlightLog.open(log) as recorded:
+        missing = {
+            (m.data["step"], name)
+            for m in recorded.messages([topics.GP_STATE])
+            for name, agent in m.data["agents"].items()
+            if agent["missing"]
+        }
+        late = {(m.data["step"], m.data["agent"]) for m in recorded.messages([topics.GP_LATE])}
+    assert (flown.returncode == ExitCode.POLICY_FAILED) == bool(missing), (flown.returncode, missing)
+    assert missing <= late, missing - late  # every late agent's answer came and was recorded (docs/distribution.md §5)
     replayed = cfswarm("replay", log, "--verify")
     assert replayed.returncode == 0, replayed.stdout + replayed.stderr
     assert "bit-identical: 10 /gp/state, 10 /action" in replayed.stdout
