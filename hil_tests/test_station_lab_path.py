@@ -4,12 +4,13 @@ firmware that needs arming, a vehicle that does not lift off."""
 
 from __future__ import annotations
 
+import time
 
 import pytest
 
 from cfswarm.deploy.config import default_dry_run_config_path, load_config
 from cfswarm.deploy.radio.factory import VehicleSwarm
-from cfswarm.deploy.station.runner import fly, mocap_source
+from cfswarm.deploy.station.runner import PREFLIGHT_TIMEOUT_S, fly, mocap_source
 from cfswarm.deploy.station.virtual_lab import VirtualLab
 from hil_tests.virtual_flight import fly_virtual, short_config
 
@@ -35,7 +36,10 @@ def test_preflight_reboots_a_locked_crazyflie_when_confirmed_and_refuses_it_othe
                 return fly(lab.cfg, swarm, source, "check", check_only=True, show_view=False, confirm_reboot=confirm)
 
         try:
+            asking = time.monotonic()
             refused = check(reboot=False)
+            # A lock is final (docs/lab-path.md §10): connect and preflight end well before the timeout alone
+            assert time.monotonic() - asking < PREFLIGHT_TIMEOUT_S
             assert not refused.preflight.passed and refused.preflight.locked_vehicles() == ["cf2"]
             assert locked.is_locked
             boots = locked.boot_time

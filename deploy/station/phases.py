@@ -310,6 +310,10 @@ class Check:
     name: str
     passed: bool
     detail: str
+    # Whether waiting cannot change the result: a final refusal (a lock, a low battery, a missing deck:
+    # docs/lab-path.md §10) ends the preflight before its timeout; one that can still clear (estimator
+    # converging, body not yet tracked, link connecting) is not final.
+    final: bool = False
 
 
 @dataclass(frozen=True)
@@ -319,6 +323,11 @@ class PreflightReport:
     @property
     def passed(self) -> bool:
         return all(check.passed for check in self.checks)
+
+    @property
+    def settled(self) -> bool:
+        """Refused for good: a check failed that no wait can clear (docs/lab-path.md §10)."""
+        return any(check.final and not check.passed for check in self.checks)
 
     def failures(self) -> list[Check]:
         return [check for check in self.checks if not check.passed]
@@ -377,6 +386,7 @@ def preflight_checks(
                 "battery",
                 battery is not None and battery >= warning_v,
                 "no battery reading yet" if battery is None else f"{battery:.2f} V (warning below {warning_v:.2f} V)",
+                final=battery is not None,  # a battery at rest does not charge itself
             )
         )
         if position is not None and telemetry.position is not None:
@@ -411,6 +421,7 @@ def preflight_checks(
                 if inside
                 else f"at {_fmt(track.position if track else None)}, fence "
                 f"{list(safety.geofence_min_m)} .. {list(safety.geofence_max_m)}",
+                final=position is not None,  # a vehicle on the floor outside the fence stays there
             )
         )
         if telemetry.supervisor is not None and (
@@ -424,6 +435,7 @@ def preflight_checks(
                     False,
                     "its supervisor reports a crash or a tumble: set it upright and reboot it "
                     "(cfswarm reboot CONFIG --vehicle NAME)",
+                    final=True,
                 )
             )
         if telemetry.locked:
@@ -433,6 +445,7 @@ def preflight_checks(
                     LOCKED_CHECK,
                     False,
                     "the supervisor is locked: reboot the Crazyflie (cfswarm reboot CONFIG --vehicle NAME)",
+                    final=True,
                 )
             )
     return PreflightReport(tuple(checks))
@@ -454,6 +467,7 @@ def _yaw_check(vehicle, track, estimated_yaw_deg: float | None, tolerance_deg: f
             f"rigid body {vehicle.rigid_body!r} has yaw {body_yaw:.0f} deg, the vehicle stands at "
             f"{vehicle.yaw_deg:.0f} deg (tolerance {tolerance_deg:.0f}): turn the Crazyflie to face "
             f"{vehicle.yaw_deg:.0f} deg, or redefine the rigid body so its x axis is the Crazyflie's front",
+            final=True,  # nobody turns it while preflight waits
         )
     if estimated_yaw_deg is None:
         return Check(vehicle.name, "yaw", True, f"body yaw {body_yaw:.0f} deg; no onboard yaw reported")
@@ -503,6 +517,7 @@ def _identity_check(vehicle, prior, tracks: dict, cfg: FlightConfig) -> Check:
             f"({distance[nearest] * 100:.0f} cm), {own:.2f} m from its own {vehicle.rigid_body!r}: the "
             f"mocap's names for these bodies are swapped, or the two Crazyflies are; fix the names in "
             f"the mocap or swap the vehicles' rigid_body",
+            final=True,
         )
     if own <= IDENTITY_MATCH_M:
         return Check(vehicle.name, IDENTITY_CHECK, True, f"its own estimate is at its rigid body ({own * 100:.0f} cm)")
@@ -517,7 +532,8 @@ def _identity_check(vehicle, prior, tracks: dict, cfg: FlightConfig) -> Check:
 def _firmware_checks(vehicle, identity) -> list[Check]:
     """The firmware as read (shown, and logged with the preflight), against what the config needs of it."""
     if isinstance(identity, str):
-        return [Check(vehicle.name, "firmware", False, f"could not read its identity: {identity}")]
+        # Read once, before the checks: waiting does not read it again.
+        return [Check(vehicle.name, "firmware", False, f"could not read its identity: {identity}", final=True)]
     old = vehicle.min_protocol_version is not None and identity.protocol_version < vehicle.min_protocol_version
     checks = [
         Check(
@@ -531,6 +547,7 @@ def _firmware_checks(vehicle, identity) -> list[Check]:
                 if old
                 else ""
             ),
+            final=True,
         )
     ]
     if vehicle.required_decks:
@@ -544,6 +561,7 @@ def _firmware_checks(vehicle, identity) -> list[Check]:
                 if not missing
                 else f"{', '.join(missing)} not detected (it has {', '.join(identity.decks) or 'none'}): "
                 f"seat the deck and power-cycle, or remove it from required_decks",
+                final=True,  # decks are detected at boot only
             )
         )
     return checks

@@ -224,7 +224,7 @@ def connect(swarm, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
 
 def preflight(cfg: FlightConfig, swarm, mocap, timeout_s: float = PREFLIGHT_TIMEOUT_S) -> PreflightReport:
     """Phase 2: reset the onboard estimators while forwarding mocap poses, until every check passes
-    (the estimators converged onto the mocap) or time runs out."""
+    (the estimators converged onto the mocap), a check fails that waiting cannot clear, or time runs out."""
     mocap.wait_ready(MOCAP_READY_TIMEOUT_S)  # MocapError names what the mocap lacks
     links = swarm.links
     tracker = Tracker({v.name: v.rigid_body for v in cfg.vehicles})
@@ -271,7 +271,9 @@ def preflight(cfg: FlightConfig, swarm, mocap, timeout_s: float = PREFLIGHT_TIME
         if resetting.is_alive() and time.monotonic() <= deadline:
             continue
         report = preflight_checks(cfg, links, tracker.tracks(now), now, reset_errors, prior, identities)
-        if report.passed or time.monotonic() > deadline:
+        # A final refusal (a lock, a low battery, ...) ends it once the estimators are reset, so that each
+        # vehicle's rows say where it stands: waiting on cannot pass it (docs/lab-path.md §10).
+        if report.passed or report.settled or time.monotonic() > deadline:
             return report
 
 
