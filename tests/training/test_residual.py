@@ -82,6 +82,7 @@ def test_critic_only_updates_leave_the_actor_and_its_target_alone():
         "velocities": observation.velocities,
         "actions": labels,
         "rewards": np.ones(4),
+        "discounts": np.full(4, RESIDUAL.gamma),
         "demo_actions": labels,
         "next_images": observation.images,
         "next_velocities": observation.velocities,

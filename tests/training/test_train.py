@@ -1,7 +1,9 @@
 """MADDPG training smoke tests: finite losses, exact resume, export round trip, clear refusals."""
 
 import math
+import tomllib
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -222,6 +224,15 @@ def test_n_step_returns_sum_the_rewards_of_one_episode_and_bootstrap_where_they_
         replace(TINY, n_step=0)
 
 
+def test_every_training_config_in_the_repository_is_valid():
+    configs = sorted((Path(__file__).parents[2] / "policy" / "configs").glob("*.toml"))
+    loaded = {path.stem: TrainConfig.from_dict(tomllib.loads(path.read_text())) for path in configs}
+    assert len(loaded) >= 6 and loaded["train_a3t3o2_residual"].n_step == 1
+    nstep = loaded["train_a3t3o2_residual_nstep"]  # the one-step residual run with one change: the return
+    assert (nstep.n_step, nstep.gamma) == (8, 0.99)
+    assert replace(nstep, n_step=1, gamma=0.95) == loaded["train_a3t3o2_residual"]
+
+
 def test_guided_run_stores_the_demonstrators_labels_and_exports_its_best_actor(tmp_path):
     run = train(GUIDED, tmp_path, progress=False)
     last = run.history[-1]
@@ -266,6 +277,7 @@ def test_guided_actor_update_moves_the_actor_towards_the_demonstrator():
         "velocities": observation.velocities,
         "actions": expert,
         "rewards": np.zeros(8),
+        "discounts": np.full(8, config.gamma),
         "demo_actions": expert,
         "next_images": observation.images,
         "next_velocities": observation.velocities,
