@@ -71,7 +71,10 @@ def test_a_1_s_dropout_mid_flight_lands_that_vehicle_the_others_fly_on_and_the_l
         dropout["locked"] = dropout.get("locked", False) or lab.swarm.crazyflies[1].is_locked
         dropout["crashed"] = [cf.supervisor.crashed for cf in lab.swarm.crazyflies]
 
-    summary, _ = fly_virtual(short_config(duration_s=4.0), toc_cache, log_path, on_tick=inject)
+    # 1.5 s landings: a 1 s landing from 1 m is faster than the controller follows, and every vehicle then
+    # touches down at 1.4 m/s, so close to the crash speed that load decides (docs/lab-path.md §6.1).
+    config = short_config(duration_s=4.0, land_duration_s=1.5)
+    summary, _ = fly_virtual(config, toc_cache, log_path, on_tick=inject)
     assert summary.final_modes == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}, summary.events
     assert not dropout["locked"]  # the e-stop watchdog is not armed by default: the dropout cut nothing
     assert dropout["crashed"] == [False, False, False]  # each landed on its planner, none fell
