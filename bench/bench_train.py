@@ -23,7 +23,7 @@ import sys
 import time
 import tomllib
 import types
-from dataclasses import asdict, replace
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -227,7 +227,9 @@ def main() -> None:
     if arguments.against:
         then = trainer_at(arguments.against)
         torch.manual_seed(0)
-        learner_then = then.Learner.create(then.TrainConfig(**asdict(config)), env.n_agents, torch.device("cpu"))
+        known_then = {f.name for f in fields(then.TrainConfig)}  # an older trainer lacks later keys (n_step)
+        config_then = then.TrainConfig(**{k: v for k, v in asdict(config).items() if k in known_then})
+        learner_then = then.Learner.create(config_then, env.n_agents, torch.device("cpu"))
         baseline_name = f"trainer at {arguments.against} ({precision})"
 
         def baseline_step() -> None:
