@@ -47,6 +47,11 @@ DONGLE_NAMES = ("crazyradio-pa", "crazyradio2", "crazyradio2-inline")  # docs/ra
 MAVLINK_URL_PREFIXES = ("udp:", "udpin:", "udpout:", "tcp:", "tcpin:", "serial:", "/dev/")
 MAX_VEHICLES = 64  # per ground station; each radio's load is checked on its own (docs/limits.md §1)
 MAX_CONFIG_BYTES = 1 << 20  # a flight configuration is a few kB; more is the wrong file
+# A landing's plan (the firmware planner's 7th-order polynomial) peaks at 35/16 of its mean speed, and the default PID
+# controller descends at most 1.1 m/s; a faster plan ends with the vehicle above the floor and its motors off
+# (docs/lab-path.md §6.1).
+LANDING_PEAK_PER_MEAN_SPEED = 35 / 16
+FIRMWARE_DESCENT_LIMIT_M_S = 1.1
 
 
 class ConfigError(ValueError):
@@ -824,6 +829,23 @@ def _cross_checks(cfg: FlightConfig, problems: list[str]) -> None:
             f"safety.min_separation_m = {safety.min_separation_m:g}: leaves no room in a "
             f"{2 * ws.half_size_m:g} m workspace"
         )
+
+
+def landing_warnings(cfg: FlightConfig) -> list[str]:
+    """One line per Crazyflie whose landing plan descends faster than its controller follows (docs/lab-path.md
+    §6.1): it would reach the floor late, or drop from above it when the plan ends and the motors stop."""
+    lines = []
+    for v in cfg.vehicles:
+        height = cfg.takeoff_height_m(v)
+        peak = LANDING_PEAK_PER_MEAN_SPEED * height / cfg.mission.land_duration_s
+        if v.backend == "crazyflie" and peak > FIRMWARE_DESCENT_LIMIT_M_S:
+            needed = math.ceil(LANDING_PEAK_PER_MEAN_SPEED * height / FIRMWARE_DESCENT_LIMIT_M_S * 10) / 10
+            lines.append(
+                f"vehicle {v.name!r}: mission.land_duration_s = {cfg.mission.land_duration_s:g} from {height:g} m "
+                f"plans a {peak:.2f} m/s descent, above the {FIRMWARE_DESCENT_LIMIT_M_S:g} m/s its controller "
+                f"follows: it may drop when the plan ends (docs/lab-path.md §6.1); set land_duration_s >= {needed:g}"
+            )
+    return lines
 
 
 def _lab_cross_checks(cfg: FlightConfig, problems: list[str]) -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
-from cfswarm.deploy.config import FlightConfig, config_to_dict
+from cfswarm.deploy.config import FlightConfig, config_to_dict, landing_warnings
 from cfswarm.deploy.operator import OperatorCalls
 from cfswarm.deploy.pose_forwarding import make_pose_forwarder
 from cfswarm.deploy.radio.base import LinkError
@@ -77,6 +77,7 @@ FIRST_TELEMETRY_WAIT_S = 1.0
 AGENTS_JOIN_TIMEOUT_S = 60.0  # a distributed flight's agent processes all joined, or nothing takes off
 AGENT_SOURCE = "agent"  # events about a distributed flight's agent processes
 POSE_SOURCE = "poses"  # the event saying what the pose forwarder sent, at the end of the loop
+CONFIG_SOURCE = "config"  # a warning about the flight configuration (a landing faster than the firmware follows)
 BOOT_POSITION_M = 0.02  # an estimate this close to the filter's boot position has not been fed since a boot
 
 
@@ -593,6 +594,9 @@ def fly(
         )
     for line in contract.overrides:
         print(f"override: {line}")
+    landing = landing_warnings(cfg)
+    for line in landing:
+        print(f"warning: {line}", file=sys.stderr)
     mocap.start()
     connect(swarm)
     links = swarm.links
@@ -656,6 +660,8 @@ def fly(
                 station_recorder.event(
                     StationEvent(time.monotonic_ns(), Severity.INFO, f"override: {line}", POLICY_SOURCE)
                 )
+            for line in landing:
+                station_recorder.event(StationEvent(time.monotonic_ns(), Severity.WARNING, line, CONFIG_SOURCE))
         # Firmware that requires arming spins no motor without it; auto-arming firmware is armed already
         # (docs/lab-path.md §4). A vehicle that did not arm is reported here and landed by the takeoff check.
         for line in swarm.arm(ARM_TIMEOUT_S):

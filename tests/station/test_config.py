@@ -148,3 +148,17 @@ def test_link_recovery_and_the_e_stop_watchdog_are_config_choices_with_safe_defa
     assert "safety.link_recovery = 'hover': expected one of land, rejoin" in found
     assert any(p.startswith("safety.link_give_up_s = 0") for p in found)
     assert any(p.startswith("safety.estop_watchdog = 'yes'") for p in found)
+
+
+def test_a_landing_faster_than_the_firmware_descends_is_warned_about_with_the_duration_that_fits():
+    """docs/lab-path.md §6.1: the planner's polynomial peaks at 35/16 of its mean speed, the PID descends <= 1.1 m/s."""
+    import dataclasses
+
+    from cfswarm.deploy.config import default_dry_run_config_path, landing_warnings, load_config
+
+    cfg = load_config(default_dry_run_config_path())
+    assert landing_warnings(cfg) == []  # 1 m in 2.5 s: 0.88 m/s at the peak
+    fast = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, land_duration_s=1.0))
+    lines = landing_warnings(fast)
+    assert len(lines) == len(cfg.vehicles)
+    assert "2.19 m/s descent" in lines[0] and "land_duration_s >= 2" in lines[0]
