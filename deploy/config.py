@@ -832,18 +832,22 @@ def _cross_checks(cfg: FlightConfig, problems: list[str]) -> None:
 
 
 def landing_warnings(cfg: FlightConfig) -> list[str]:
-    """One line per Crazyflie whose landing plan descends faster than its controller follows (docs/lab-path.md
-    §6.1): it would reach the floor late, or drop from above it when the plan ends and the motors stop."""
-    lines = []
+    """One line per takeoff height at which the Crazyflies' landing plan descends faster than their controller
+    follows (docs/lab-path.md §6.1): they would reach the floor late, or drop from above it when the plan ends."""
+    by_height: dict[float, list[str]] = {}
     for v in cfg.vehicles:
-        height = cfg.takeoff_height_m(v)
+        if v.backend == "crazyflie":
+            by_height.setdefault(cfg.takeoff_height_m(v), []).append(v.name)
+    lines = []
+    for height, names in sorted(by_height.items()):
         peak = LANDING_PEAK_PER_MEAN_SPEED * height / cfg.mission.land_duration_s
-        if v.backend == "crazyflie" and peak > FIRMWARE_DESCENT_LIMIT_M_S:
+        if peak > FIRMWARE_DESCENT_LIMIT_M_S:
             needed = math.ceil(LANDING_PEAK_PER_MEAN_SPEED * height / FIRMWARE_DESCENT_LIMIT_M_S * 10) / 10
+            who = f"vehicle {names[0]!r}" if len(names) == 1 else f"{len(names)} vehicles ({', '.join(names)})"
             lines.append(
-                f"vehicle {v.name!r}: mission.land_duration_s = {cfg.mission.land_duration_s:g} from {height:g} m "
-                f"plans a {peak:.2f} m/s descent, above the {FIRMWARE_DESCENT_LIMIT_M_S:g} m/s its controller "
-                f"follows: it may drop when the plan ends (docs/lab-path.md §6.1); set land_duration_s >= {needed:g}"
+                f"{who}: mission.land_duration_s = {cfg.mission.land_duration_s:g} from {height:g} m plans a "
+                f"{peak:.2f} m/s descent, above the {FIRMWARE_DESCENT_LIMIT_M_S:g} m/s the controller follows: "
+                f"it may drop when the plan ends (docs/lab-path.md §6.1); set land_duration_s >= {needed:g}"
             )
     return lines
 

@@ -159,6 +159,7 @@ def test_a_landing_faster_than_the_firmware_descends_is_warned_about_with_the_du
     cfg = load_config(default_dry_run_config_path())
     assert landing_warnings(cfg) == []  # 1 m in 2.5 s: 0.88 m/s at the peak
     fast = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, land_duration_s=1.0))
-    lines = landing_warnings(fast)
-    assert len(lines) == len(cfg.vehicles)
-    assert "2.19 m/s descent" in lines[0] and "land_duration_s >= 2" in lines[0]
+    (line,) = landing_warnings(fast)  # one line for every vehicle at that height
+    assert (
+        line.startswith("3 vehicles (cf1, cf2, cf3)") and "2.19 m/s descent" in line and "land_duration_s >= 2" in line
+    )
