@@ -45,7 +45,7 @@ def swarm_config(agents: int, mission_s: float):
         cfg.mission,
         duration_s=mission_s,
         takeoff_duration_s=1.0,
-        land_duration_s=2.5,  # a 1 s landing from 1 m descends faster than the firmware follows (docs/lab-path.md §6.1)
+        land_duration_s=1.0,
         targets=tuple(
             dataclasses.replace(t, position_m=tuple(scale * v for v in t.position_m)) for t in cfg.mission.targets
         ),
