@@ -5,28 +5,11 @@ import pytest
 
 from cfswarm.consensus import GPNode, GPStateMessage, MessageError
 from cfswarm.consensus.message import claimed_sender, validate_all
-
-
-def _message(sender, rng, samples=3):
-    node = GPNode(sender, range(10))
-    node.fuse(rng.uniform(-1, 1, (samples, 2)), rng.normal(size=samples))
-    return node.to_message(t_ns=5)
-
-
-def _with(message, **changes):
-    fields = dict(
-        sender=message.sender,
-        sample_count=message.sample_count,
-        sums_upper=message.sums_upper.copy(),
-        vector=message.vector.copy(),
-        t_ns=message.t_ns,
-    )
-    fields.update(changes)
-    return GPStateMessage(**fields)
+from tests.consensus.gp_messages import changed_message, valid_message
 
 
 def test_decode_is_a_read_only_view_of_the_payload_and_a_mutable_buffer_is_copied(rng):
-    payload = _message(3, rng).encode()
+    payload = valid_message(3, rng).encode()
     decoded = GPStateMessage.decode(payload)
     assert np.shares_memory(decoded.sums_upper, np.frombuffer(payload, dtype=np.uint8))
     assert not decoded.sums_upper.flags.writeable and not decoded.vector.flags.writeable
@@ -45,7 +28,7 @@ def test_the_full_matrix_and_the_upper_triangle_round_trip_bit_for_bit(rng):
 
 
 def test_claimed_sender_reads_the_header_alone(rng):
-    payload = _message(7, rng).encode()
+    payload = valid_message(7, rng).encode()
     assert claimed_sender(payload) == 7
     assert claimed_sender(payload[:28]) == 7  # no sums needed
     assert claimed_sender(b"XXXX" + payload[4:]) is None
@@ -53,21 +36,21 @@ def test_claimed_sender_reads_the_header_alone(rng):
 
 
 def test_a_batch_gives_each_message_the_verdict_it_gets_alone(rng):
-    good = [_message(s, rng) for s in (1, 2, 3)]
+    good = [valid_message(s, rng) for s in (1, 2, 3)]
     upper = good[0].sums_upper.copy()
     upper[0] = -5.0  # a negative diagonal entry: not positive semi-definite
-    not_psd = _with(good[0], sums_upper=upper)
+    not_psd = changed_message(good[0], sums_upper=upper)
     upper = good[1].sums_upper.copy()
     upper[5] = np.inf
-    non_finite = _with(good[1], sums_upper=upper)
-    short = _with(good[2], vector=np.zeros(39))
+    non_finite = changed_message(good[1], sums_upper=upper)
+    short = changed_message(good[2], vector=np.zeros(39))
     batch = [good[0], not_psd, good[1], non_finite, short, good[2]]
     verdicts = validate_all(batch, 40)
     assert [None if v is None else v.reason for v in verdicts] == [None, "not_psd", None, "non_finite", "shape", None]
     assert "eigenvalue" in str(verdicts[1])
     # alone, fresh copies get the same verdicts; and the batch's are cached in each message
     for message, verdict in zip(batch, verdicts):
-        alone = _with(message)
+        alone = changed_message(message)
         if verdict is None:
             alone.validate(40)
         else:

@@ -15,6 +15,7 @@ from cfswarm.consensus import (
     comm_graph,
     consensus_weights,
 )
+from tests.consensus.gp_messages import changed_message, valid_message
 
 GRID = MapGrid(12, 12)
 
@@ -69,51 +70,32 @@ def test_message_round_trips_bit_exactly(rng):
     assert len(message.encode()) == 28 + 8 * (820 + 40)
 
 
-def _valid(sender, rng):
-    node = GPNode(sender, range(10))
-    node.fuse(rng.uniform(-1, 1, (3, 2)), rng.normal(size=3))
-    return node.to_message(t_ns=5)
-
-
-def _corrupt(message, **changes):
-    fields = dict(
-        sender=message.sender,
-        sample_count=message.sample_count,
-        sums_upper=message.sums_upper.copy(),
-        vector=message.vector.copy(),
-        t_ns=message.t_ns,
-        version=message.version,
-    )
-    fields.update(changes)
-    return GPStateMessage(**fields)
-
-
 def test_invalid_messages_are_refused_counted_and_logged_and_the_node_goes_on(rng, caplog):
     node = GPNode(0, range(4))
     node.fuse([0.1, 0.2], 0.5)
-    good = _valid(1, rng)
+    good = valid_message(1, rng)
     nan_upper = good.sums_upper.copy()
     nan_upper[3] = np.nan
     inf_vector = good.vector.copy()
     inf_vector[0] = np.inf
-    garbled = bytearray(_valid(2, rng).encode())
+    garbled = bytearray(valid_message(2, rng).encode())
     garbled[0:4] = b"XXXX"
-    future = bytearray(_valid(2, rng).encode())
+    future = bytearray(valid_message(2, rng).encode())
     future[4:6] = (2).to_bytes(2, "little")
     bad = [
-        _corrupt(_valid(2, rng), sums_upper=nan_upper),  # non_finite
-        _corrupt(_valid(2, rng), vector=inf_vector),  # non_finite
-        _corrupt(_valid(2, rng), vector=np.zeros(39)),  # shape
-        _corrupt(_valid(2, rng), version=9),  # version
+        changed_message(valid_message(2, rng), sums_upper=nan_upper),  # non_finite
+        changed_message(valid_message(2, rng), vector=inf_vector),  # non_finite
+        changed_message(valid_message(2, rng), vector=np.zeros(39)),  # shape
+        changed_message(valid_message(2, rng), version=9),  # version
         bytes(future),  # version, on the wire
         bytes(garbled),  # malformed
-        _valid(2, rng).encode()[:-8],  # malformed (truncated)
-        _valid(8, rng),  # unknown_sender (not on the roster 0..3)
-        _valid(0, rng),  # own_sender
-        _valid(3, rng),  # duplicate_sender ...
-        _valid(3, rng),  # ... twice in one round
-        _valid(2, rng).encode(),  # not_neighbour (no weight for 2 in this round)
-        _corrupt(_valid(1, rng), sums_upper=np.array(["a"] * 820)),  # malformed (not numbers)
+        valid_message(2, rng).encode()[:-8],  # malformed (truncated)
+        valid_message(8, rng),  # unknown_sender (not on the roster 0..3)
+        valid_message(0, rng),  # own_sender
+        valid_message(3, rng),  # duplicate_sender ...
+        valid_message(3, rng),  # ... twice in one round
+        valid_message(2, rng).encode(),  # not_neighbour (no weight for 2 in this round)
+        changed_message(valid_message(1, rng), sums_upper=np.array(["a"] * 820)),  # malformed (not numbers)
     ]
     weights = {1: 0.25, 3: 0.25}
     before = node.sums.matrix.copy()
@@ -151,8 +133,8 @@ def test_transport_publishes_only_its_own_agent_and_returns_latest(rng):
     bus = InProcessBus()
     mine, other = InProcessTransport(bus, 1), InProcessTransport(bus, 2)
     with pytest.raises(ValueError, match="cannot publish"):
-        mine.publish(_valid(2, rng))
-    first, second = _valid(2, rng), _valid(2, rng)
+        mine.publish(valid_message(2, rng))
+    first, second = valid_message(2, rng), valid_message(2, rng)
     other.publish(first)
     other.publish(second)
     assert mine.receive([2, 3]) == [second.encode()]
@@ -162,11 +144,11 @@ def test_non_psd_and_stale_states_are_refused(rng):
     node = GPNode(0, range(3))
     node.fuse([0.0, 0.0], 1.0)
     before = node.sums.matrix.copy()
-    forged = _valid(1, rng)
+    forged = valid_message(1, rng)
     upper = forged.sums_upper.copy()
     upper[0] = -5.0  # a negative diagonal entry: no set of samples sums to that
-    stale = _valid(2, rng)  # stamped t_ns = 5
-    assert node.merge([_corrupt(forged, sums_upper=upper), stale], {1: 0.3, 2: 0.3}, min_t_ns=10) == 0
+    stale = valid_message(2, rng)  # stamped t_ns = 5
+    assert node.merge([changed_message(forged, sums_upper=upper), stale], {1: 0.3, 2: 0.3}, min_t_ns=10) == 0
     assert node.rejected == {"not_psd": 1, "stale": 1}
     assert np.array_equal(node.sums.matrix, before)
 
