@@ -16,20 +16,12 @@ from cfswarm.policy.env import BatchedTargetSearchEnv
 from cfswarm.policy.export import PolicyMetadata, export_actor, export_checkpoint
 from cfswarm.policy.residual import ResidualSpec, compose
 from cfswarm.policy.runtime import PolicyFileError, load_policy
-from cfswarm.policy.train import Learner, TrainConfig, actor_policy, train, update
+from cfswarm.policy.train import Learner, actor_policy, train, update
+from tests.training.tiny_config import TINY
 
-RESIDUAL = TrainConfig(
+RESIDUAL = replace(
+    TINY,
     total_steps=2 * 4 * 10,
-    n_envs=4,
-    episode_length=10,
-    image_size=16,
-    buffer_size=400,
-    batch_size=16,
-    warmup_steps=40,
-    update_every=8,
-    eval_every=40,
-    eval_episodes=4,
-    checkpoint_every=40,
     demonstrator="classical",
     demo_weight_start=0.5,
     demo_weight_end=0.5,

@@ -25,20 +25,8 @@ from cfswarm.policy.train import (
     train,
     update,
 )
+from tests.training.tiny_config import TINY
 
-TINY = TrainConfig(
-    total_steps=3 * 4 * 10,
-    n_envs=4,
-    episode_length=10,
-    image_size=16,
-    buffer_size=400,
-    batch_size=16,
-    warmup_steps=40,
-    update_every=8,
-    eval_every=40,
-    eval_episodes=4,
-    checkpoint_every=40,
-)
 GUIDED = replace(TINY, demonstrator="classical", demo_weight_start=2.0, demo_weight_end=0.5, demo_envs=1)
 
 
