@@ -14,6 +14,8 @@ HELP = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from cfswarm.deploy.recording.live import DEFAULT_PORT
+
     parser.add_argument("log", help="a flight log (.mcap) written by cfswarm fly or dry-run")
     parser.add_argument("--verify", action="store_true", help="compare every recorded output with the re-run")
     parser.add_argument(
@@ -24,8 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--port",
         type=integer(0, 65535),
-        default=8765,
-        help="Foxglove WebSocket port (default 8765; 0: a free one, printed)",
+        default=DEFAULT_PORT,
+        help=f"Foxglove WebSocket port (default {DEFAULT_PORT}; 0: a free one, printed)",
     )
 
 
