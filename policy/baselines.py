@@ -101,7 +101,9 @@ class ClassicalSearchTrackPolicy:
     def reset(self, seed: int | None = None) -> None:
         """Stateless: every step re-plans from the current maps."""
 
-    def act(self, observation: Observation) -> np.ndarray:
+    def act(self, observation: Observation, goal_offset: np.ndarray | None = None) -> np.ndarray:
+        """Actions (..., N, 2). `goal_offset` (..., N, 2), in workspace units, moves each agent's goal before it is
+        flown (a goal residual, policy/residual.py); the moved goal is kept in the workspace. None: the plan's own."""
         lead = observation.batch_shape
         n = observation.n_agents
         mean, std, positions, velocities, neighbours, obstacles = _flatten(observation)
@@ -115,6 +117,9 @@ class ClassicalSearchTrackPolicy:
         goals = np.stack(
             [self._team_goals(axis, *team) for team in zip(llr_peaks, mean_peaks, explore, positions, neighbours)]
         )  # (T, N, 2)
+        if goal_offset is not None:
+            half = observation.spec.half_size
+            goals = np.clip(goals + np.reshape(goal_offset, goals.shape), -half, half)
         return self.steer(positions, velocities, goals, neighbours, obstacles).reshape(lead + (n, 2))
 
     # -- planning ----------------------------------------------------------------------------
