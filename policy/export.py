@@ -4,8 +4,8 @@ and `export_checkpoint`, which writes it from a training checkpoint (`cfswarm ex
 The sidecar carries the environment the actor was trained under (from which its observation spec
 and action scale, MPE force u = scale * a, are derived), the network, the trainer's settings with
 their hash, and the sha256 of both model files so that a swapped or truncated file is refused at
-load time (policy/runtime.py). A residual actor's sidecar also names its base controller and range
-(`base`, docs/policy.md §5): the model's output alone is not the policy.
+load time (policy/runtime.py). A residual actor's sidecar also names its base controller, what the residual
+acts on and its range (`base`, docs/policy.md §5): the model's output alone is not the policy.
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ from cfswarm.policy.residual import ResidualSpec
 
 FORMAT_NAME = "cfswarm-policy"
 # 2: the sidecar carries the whole training environment (docs/policy.md §2); 3: and a residual actor's base
-# controller (§5), which a version-2 reader would ignore, flying the residual alone
-FORMAT_VERSION = 3
-READABLE_VERSIONS = (2, 3)
+# controller (§5), which a version-2 reader would ignore, flying the residual alone; 4: and what the residual acts
+# on (`base.acts_on`, §5.2), which a version-3 reader would ignore, adding a goal offset to the force
+FORMAT_VERSION = 4
+READABLE_VERSIONS = (2, 3, 4)
 INPUT_NAMES = ("image", "velocity")
 OUTPUT_NAME = "action"
 ONNX_OPSET = 17

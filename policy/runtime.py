@@ -4,7 +4,8 @@ Every way a file can be wrong is refused with a `PolicyFileError` (not a policy,
 wrong format version, model file missing or altered) or a `PolicyMismatchError` (a good policy
 built for another observation: channels, image size, workspace, encoding, action scale), and the
 message says what was expected and how to fix it. A residual actor (its sidecar names a `base`
-controller, docs/policy.md §5) acts as that controller plus the model's output (policy/residual.py).
+controller, docs/policy.md §5) acts as that controller with the model's output added to its force or its goal
+(policy/residual.py).
 """
 
 from __future__ import annotations
@@ -112,7 +113,10 @@ class ExportedPolicy:
                 )
         self.residual = self._residual(sensor_sigma_n)
         if self.residual is not None:
-            self.name = f"{path.stem} ({backend}, residual on {self.residual.spec.controller})"
+            spec = self.residual.spec
+            self.name = (
+                f"{path.stem} ({backend}, residual on {spec.controller}{' goal' if spec.acts_on == 'goal' else ''})"
+            )
         if metadata["action"].get("dim") != ACTION_DIM:
             raise PolicyFileError(
                 f"{self.path}.json: action.dim is {metadata['action'].get('dim')!r}; a cfswarm policy outputs "

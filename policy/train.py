@@ -25,7 +25,10 @@ correction to the classical controller, a = clip(a* + residual_scale * pi(o, v),
 its last layer starting at zero so that the untrained policy is the classical controller. The critic learns
 the value of the total action; the target policy composes on the successor's label a*'; the guided loss's
 w * ||a - a*||^2 now keeps the residual small. `critic_only_updates` lets the critic learn the controller's
-value before the actor moves.
+value before the actor moves. With `residual_on = "goal"` the residual moves the controller's goal instead, by
+residual_scale * pi(o, v) in workspace units, and the controller's steering flies the moved goal: the critic
+then learns the value of the offset (the buffer's action; ResidualSpec.decision), its label is the zero offset
+(the controller's own goal), and the imitation term is a penalty on the offset's size (docs/policy.md §5.2).
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from cfswarm.policy.metrics import EpisodeMetrics, MetricsAccumulator
 from cfswarm.policy.networks import Actor, Critic, NetworkConfig
 from cfswarm.policy.observation import Observation
 from cfswarm.policy.reporting import MetricsLogger, ProgressBar, plot_learning_curves
-from cfswarm.policy.residual import ResidualActions, ResidualSpec, compose
+from cfswarm.policy.residual import ResidualActions, ResidualSpec
 from cfswarm.policy.scenario import Scenario
 
 
@@ -90,6 +93,7 @@ class TrainConfig:
     demo_weight_end: float = 0.0
     demo_envs: int = 0  # environments the demonstrator keeps flying (with noise) after the warm-up
     residual_scale: float = 0.0  # > 0: the actor is a residual of this range on the demonstrator (module doc)
+    residual_on: str = "action"  # what the residual changes: "action" (the force) or "goal" (policy/residual.py)
     critic_only_updates: int = 0  # the first updates train the critic alone (the actor waits for a usable Q)
     eval_every: int = 20_000  # transitions between evaluations (deterministic policy)
     eval_episodes: int = 20
@@ -123,7 +127,9 @@ class TrainConfig:
         if self.residual_scale:
             if self.demonstrator != "classical":
                 raise ValueError("residual_scale needs demonstrator = 'classical': the residual is added to its action")
-            self.residual_spec()  # a ValueError names a bad range
+            self.residual_spec()  # a ValueError names a bad range or target
+        elif self.residual_on != "action":
+            raise ValueError(f"residual_on = {self.residual_on!r} needs residual_scale > 0 (the residual's range)")
         if not 1 <= self.n_step < self.episode_length:
             raise ValueError(f"n_step {self.n_step} must lie in [1, episode_length = {self.episode_length})")
         if self.critic_only_updates < 0:
@@ -374,6 +380,7 @@ def update(
     train_actor: bool = True,
 ) -> dict[str, float]:
     layout = torch.channels_last if learner.compute_dtype == torch.bfloat16 else torch.contiguous_format
+    residual = config.residual_spec()
     velocities, actions, next_velocities = batch["velocities"], batch["actions"], batch["next_velocities"]
     b, n = actions.shape[:2]
 
@@ -398,8 +405,8 @@ def update(
     with autocast:
         with torch.no_grad():
             next_actions = learner.actor_target(next_agent_images, next_velocities.flatten(0, 1)).reshape(b, n, 2)
-            if config.residual_scale:
-                next_actions = compose(batch["next_demo_actions"], next_actions.float(), config.residual_scale)
+            if residual is not None:
+                next_actions = residual.decision(batch["next_demo_actions"], next_actions.float())
             next_q = learner.critic_target(next_team_images, next_velocities.flatten(1), next_actions.flatten(1))
             target = batch["rewards"][:, None] + batch["discounts"][:, None] * next_q.float()
         q = learner.critic(team_images, velocities.flatten(1), actions.flatten(1)).float()
@@ -417,8 +424,8 @@ def update(
             critic_features = learner.critic.encode(team_images)
         pre = learner.actor.preactivation(agent_images, velocities.flatten(0, 1)).float().reshape(b, n, 2)
         own = torch.tanh(pre)
-        if config.residual_scale:
-            own = compose(batch["demo_actions"], own, config.residual_scale)
+        if residual is not None:
+            own = residual.decision(batch["demo_actions"], own)
         joint = replace_each_agent(actions, own).reshape(n * b, n * 2)
         q_own = learner.critic.head(critic_features.repeat(n, 1), velocities.flatten(1).repeat(n, 1), joint)
         q_own = q_own.float().reshape(n, b, 1)
@@ -547,19 +554,26 @@ def collect_step(
     demonstrator: ClassicalSearchTrackPolicy | None,
     rng: np.random.Generator,
 ) -> StepResult:
-    """One batched step of experience: store the observation and its label (guided mode), act, store the
-    actions and the reward that followed."""
-    demo = label(demonstrator, observation)
+    """One batched step of experience: store the observation and its label (guided mode), decide, fly the
+    decision (a goal residual's through its base controller), store the decision and the reward that followed."""
+    demo = label(config, demonstrator, observation)
     row = buffer.add_observation(observation, demo)
     actions = behaviour_actions(config, step, observation, actor, demo, rng)
-    result = env.step(actions)
+    result = env.step(actions if actor.residual is None else actor.residual.forces(observation, actions))
     buffer.add_action(row, actions, result.reward)
     return result
 
 
-def label(demonstrator: ClassicalSearchTrackPolicy | None, observation: Observation) -> np.ndarray | None:
-    """The demonstrator's action for a state (guided and residual modes), None without one."""
-    return demonstrator.act(observation).astype(np.float32) if demonstrator else None
+def label(
+    config: TrainConfig, demonstrator: ClassicalSearchTrackPolicy | None, observation: Observation
+) -> np.ndarray | None:
+    """The demonstrator's decision for a state (guided and residual modes), None without one: its action, or for
+    a goal residual the zero offset (its own goal; ResidualActions.forces flies it)."""
+    if demonstrator is None:
+        return None
+    if config.residual_on == "goal":
+        return np.zeros(observation.positions.shape, dtype=np.float32)
+    return demonstrator.act(observation).astype(np.float32)
 
 
 def behaviour_actions(
@@ -570,9 +584,9 @@ def behaviour_actions(
     demo: np.ndarray | None,
     rng: np.random.Generator,
 ) -> np.ndarray:
-    """The actions that collect experience. Warm-up: uniform, or the demonstrator's plus noise.
-    Then the actor's plus noise (in residual mode composed on the label, already computed), except in the
-    first `demo_envs` environments: the demonstrator's."""
+    """The actions (the decisions the critic learns, ResidualSpec.decision) that collect experience. Warm-up:
+    uniform, or the demonstrator's plus noise. Then the actor's plus noise (in residual mode composed on the label,
+    already computed), except in the first `demo_envs` environments: the demonstrator's."""
     shape = observation.positions.shape
     if step < config.warmup_steps:
         if demo is None:
@@ -580,7 +594,7 @@ def behaviour_actions(
         actions = demo.copy()
     else:
         if actor.residual is not None and demo is not None:
-            actions = compose(demo.astype(np.float64), actor.output(observation), actor.residual.spec.scale)
+            actions = actor.residual.spec.decision(demo.astype(np.float64), actor.output(observation))
         else:
             actions = actor.act(observation)
         if demo is not None:
@@ -648,7 +662,7 @@ def train(
                         losses = update(learner, batch, config, demo_weight(config, run.step), train_actor)
                         run.updates += 1
                 bar.advance(run.step)
-            buffer.add_observation(observation, label(demonstrator, observation))  # a successor only
+            buffer.add_observation(observation, label(config, demonstrator, observation))  # a successor only
             run.episodes += config.n_envs
 
             record = {
