@@ -23,6 +23,11 @@ def add_arguments(parser) -> None:
         "--out", required=True, help="run folder: checkpoint, metrics.csv, tensorboard/, learning_curve.png"
     )
     parser.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    parser.add_argument(
+        "--seed",
+        type=integer(0),
+        help="use this seed instead of the configuration's (one configuration over several seeds: Fig. 6's spread)",
+    )
     parser.add_argument("--stop-at", type=integer(1), help="stop after this many environment steps (resume later)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
 
@@ -36,7 +41,10 @@ def run(args) -> int:
 
     path = Path(args.config) if args.config else DEFAULT_CONFIG
     try:
-        config = TrainConfig.from_dict(tomllib.loads(read_text(path, "training configuration (TOML)", 1 << 20)))
+        settings = tomllib.loads(read_text(path, "training configuration (TOML)", 1 << 20))
+        if args.seed is not None:
+            settings["seed"] = args.seed
+        config = TrainConfig.from_dict(settings)
     except (OSError, tomllib.TOMLDecodeError, ValueError, TypeError) as error:
         print(f"cfswarm train: cannot use {path}: {error}")
         return 2
