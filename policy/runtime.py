@@ -83,12 +83,23 @@ def spec_mismatches(policy: ObservationSpec, running: ObservationSpec) -> list[s
 
 class ExportedPolicy:
     """An exported actor behind the Policy interface, on TorchScript (default) or onnxruntime. A residual
-    actor's base controller is tuned to `sensor_sigma_n` (default: the sigma_n it was trained with)."""
+    actor's base controller is tuned to `sensor_sigma_n` (default: the sigma_n it was trained with).
+    `row_by_row`: one forward pass per agent, as a flight runs it, so that each agent's action has the bits a
+    distributed agent computes for its own row alone (TorchScript rounds a batch of one differently from a
+    larger batch: docs/distribution.md §8); training and evaluation run the batch."""
 
-    def __init__(self, path: Path, metadata: dict[str, Any], backend: str, sensor_sigma_n: float | None = None):
+    def __init__(
+        self,
+        path: Path,
+        metadata: dict[str, Any],
+        backend: str,
+        sensor_sigma_n: float | None = None,
+        row_by_row: bool = False,
+    ):
         self.path = path
         self.metadata = metadata
         self.backend = backend
+        self.row_by_row = row_by_row
         self.name = f"{path.stem} ({backend})"
         try:
             self.spec = ObservationSpec.from_dict(metadata["observation"])
@@ -242,6 +253,11 @@ class ExportedPolicy:
 
     def act(self, observation: Observation) -> np.ndarray:
         """(..., N, 3, H, W) images and (..., N, 2) velocities -> (..., N, 2) actions in [-1, 1]."""
+        output = self.model_output(observation)
+        return output if self.residual is None else self.residual(observation, output)
+
+    def model_output(self, observation: Observation) -> np.ndarray:
+        """The model's own output (..., N, 2) in [-1, 1]: the action, or a residual actor's residual."""
         self.check_compatible(observation.spec)
         images = np.asarray(observation.images, dtype=np.float32)
         size = self.spec.image_size
@@ -252,9 +268,14 @@ class ExportedPolicy:
         lead = images.shape[:-3]
         flat_images = np.ascontiguousarray(images.reshape((-1,) + images.shape[-3:]))
         velocities = np.ascontiguousarray(np.asarray(observation.velocities, dtype=np.float32).reshape(-1, 2))
-        actions = self._run(flat_images, velocities)
+        if self.row_by_row:
+            actions = np.concatenate(
+                [self._run(flat_images[k : k + 1], velocities[k : k + 1]) for k in range(len(velocities))]
+            )
+        else:
+            actions = self._run(flat_images, velocities)
         result: np.ndarray = np.clip(actions.astype(np.float64), -1.0, 1.0).reshape(lead + (2,))
-        return result if self.residual is None else self.residual(observation, result)
+        return result
 
 
 def load_policy(
@@ -263,6 +284,7 @@ def load_policy(
     action_scale: float | None = None,
     backend: str = "torchscript",
     sensor_sigma_n: float | None = None,
+    row_by_row: bool = False,
 ) -> ExportedPolicy:
     """Load an exported policy (its stem or any of its three files) and, when the running
     configuration is given, refuse it unless it fits (PolicyFileError, PolicyMismatchError).
@@ -272,7 +294,7 @@ def load_policy(
     path = Path(path)
     metadata = read_metadata(path)
     stem = sidecar_path(path).with_suffix("")
-    policy = ExportedPolicy(stem, metadata, backend, sensor_sigma_n)
+    policy = ExportedPolicy(stem, metadata, backend, sensor_sigma_n, row_by_row)
     if expected is not None or action_scale is not None:
         policy.check_compatible(expected or policy.spec, action_scale)
     return policy

@@ -1,6 +1,7 @@
 """Residual learning on the classical controller (policy/residual.py, docs/policy.md §5): an untrained residual
-is the classical controller exactly, in training and through the exported files; the critic-only updates leave
-the actor alone; a residual run exports a sidecar naming its base; mistakes are refused clearly."""
+on the force or on the goal is the classical controller exactly, in training and through the exported files; the
+critic-only updates leave the actor alone; a residual run exports a sidecar naming its base and what it acts on; a
+format-3 sidecar still reads as a force residual; mistakes are refused clearly."""
 
 import json
 import math
@@ -28,6 +29,7 @@ RESIDUAL = replace(
     residual_scale=0.3,
     critic_only_updates=2,
 )
+GOAL = replace(RESIDUAL, residual_on="goal")  # the same run with the residual on the controller's goal
 CPU = torch.device("cpu")
 
 
@@ -45,15 +47,35 @@ def test_compose_adds_the_scaled_residual_and_clips_on_numpy_and_torch():
     assert torch.allclose(compose(torch.tensor(base), torch.tensor(residual), 0.3), torch.tensor(expected))
 
 
-def test_a_zero_residual_acts_exactly_as_the_classical_controller_in_training_and_exported(tmp_path):
-    torch.manual_seed(0)
-    learner = Learner.create(RESIDUAL, 3, CPU)
+def test_a_goal_offset_moves_the_goal_the_controller_flies_and_stays_in_the_workspace():
     observation = observation_after_a_step(RESIDUAL)
-    physics = RESIDUAL.env_config().physics
-    classical = ClassicalSearchTrackPolicy.for_environment(RESIDUAL.sigma_n, physics).act(observation)
+    classical = ClassicalSearchTrackPolicy.for_environment(RESIDUAL.sigma_n, RESIDUAL.env_config().physics)
+    plain = classical.act(observation)
+    assert np.array_equal(classical.act(observation, goal_offset=np.zeros(plain.shape)), plain)
+    assert not np.array_equal(classical.act(observation, goal_offset=np.full(plain.shape, 0.3)), plain)
+    # beyond the workspace the goal is its edge: an offset of 5 and one of 50 fly the same corner
+    assert np.array_equal(
+        classical.act(observation, goal_offset=np.full(plain.shape, 5.0)),
+        classical.act(observation, goal_offset=np.full(plain.shape, 50.0)),
+    )
+
+
+def test_the_critic_learns_the_total_force_of_an_action_residual_and_the_offset_of_a_goal_residual():
+    label, output = torch.tensor([[0.9, -0.2]]), torch.tensor([[1.0, -1.0]])
+    assert torch.allclose(RESIDUAL.residual_spec().decision(label, output), torch.tensor([[1.0, -0.5]]))
+    assert GOAL.residual_spec().decision(label, output) is output
+
+
+@pytest.mark.parametrize("config", [RESIDUAL, GOAL], ids=["action", "goal"])
+def test_a_zero_residual_acts_exactly_as_the_classical_controller_in_training_and_exported(tmp_path, config):
+    torch.manual_seed(0)
+    learner = Learner.create(config, 3, CPU)
+    observation = observation_after_a_step(config)
+    physics = config.env_config().physics
+    classical = ClassicalSearchTrackPolicy.for_environment(config.sigma_n, physics).act(observation)
     assert np.abs(classical).max() > 0.1  # the controller does something here
-    assert np.array_equal(actor_policy(RESIDUAL, learner.actor, CPU).act(observation), classical)
-    metadata = PolicyMetadata(RESIDUAL.env_config(), base=RESIDUAL.residual_spec())
+    assert np.array_equal(actor_policy(config, learner.actor, CPU).act(observation), classical)
+    metadata = PolicyMetadata(config.env_config(), base=config.residual_spec())
     files = export_actor(learner.actor, tmp_path / "residual", metadata)
     for backend in ("torchscript", "onnx"):
         assert np.array_equal(load_policy(files.metadata, backend=backend).act(observation), classical), backend
@@ -98,12 +120,36 @@ def test_a_residual_run_exports_a_policy_naming_its_base_that_stays_within_its_r
     files = export_checkpoint(tmp_path / "run" / CHECKPOINT_NAME, tmp_path / "policy")
     sidecar = json.loads(files.metadata.read_text())
     assert sidecar["base"]["controller"] == "classical" and sidecar["base"]["scale"] == 0.3
+    assert sidecar["base"]["acts_on"] == "action" and sidecar["format_version"] == 4
     policy = load_policy(files.metadata, expected=RESIDUAL.env_config().observation_spec)
     assert "residual on classical" in policy.name
     observation = observation_after_a_step(RESIDUAL, seed=4)
     classical = ClassicalSearchTrackPolicy.for_environment(RESIDUAL.sigma_n, RESIDUAL.env_config().physics)
     difference = np.abs(policy.act(observation) - classical.act(observation))
     assert 0.0 < difference.max() <= 0.3 + 1e-6  # trained: no longer zero, never beyond the residual's range
+    # a format-3 sidecar (before acts_on) is the same force residual
+    sidecar["format_version"] = 3
+    del sidecar["base"]["acts_on"]
+    files.metadata.write_text(json.dumps(sidecar))
+    assert np.array_equal(load_policy(files.metadata).act(observation), policy.act(observation))
+
+
+def test_a_goal_residual_run_stores_offsets_and_exports_a_policy_that_flies_its_moved_goal(tmp_path):
+    run = train(GOAL, tmp_path / "run", progress=False)
+    saved = torch.load(tmp_path / "run" / CHECKPOINT_NAME, weights_only=True)
+    offsets, labels = saved["buffer"]["actions"].numpy(), saved["buffer"]["demo_actions"].numpy()
+    assert np.all(labels == 0.0)  # the controller's own decision: its goal, no offset
+    assert 0.0 < np.abs(offsets).max() <= 1.0  # explored offsets in units of the range
+    assert run.updates > GOAL.critic_only_updates
+    files = export_checkpoint(tmp_path / "run" / CHECKPOINT_NAME, tmp_path / "policy")
+    assert json.loads(files.metadata.read_text())["base"]["acts_on"] == "goal"
+    policy = load_policy(files.metadata, expected=GOAL.env_config().observation_spec)
+    assert "residual on classical goal" in policy.name
+    observation = observation_after_a_step(GOAL, seed=4)
+    classical = ClassicalSearchTrackPolicy.for_environment(GOAL.sigma_n, GOAL.env_config().physics)
+    offset = GOAL.residual_scale * policy.model_output(observation)
+    assert 0.0 < np.abs(offset).max() <= GOAL.residual_scale
+    assert np.array_equal(policy.act(observation), classical.act(observation, goal_offset=offset))
 
 
 @pytest.mark.parametrize(
@@ -112,6 +158,8 @@ def test_a_residual_run_exports_a_policy_naming_its_base_that_stays_within_its_r
         ({"demonstrator": "none", "demo_weight_start": 0.0, "demo_weight_end": 0.0}, "needs demonstrator"),
         ({"residual_scale": 3.0}, r"must be a number in \(0, 2\]"),
         ({"critic_only_updates": -1}, "must be >= 0"),
+        ({"residual_on": "heading"}, "acts_on 'heading' is not one of"),
+        ({"residual_on": "goal", "residual_scale": 0.0}, "needs residual_scale > 0"),
     ],
 )
 def test_residual_configuration_mistakes_are_refused(changes, message):

@@ -33,6 +33,7 @@ def test_shipped_residual_policy_is_the_classical_controller_plus_at_most_its_ra
     config = EnvConfig()
     policy = load_policy(RESIDUAL, expected=config.observation_spec, action_scale=config.physics.accel)
     assert policy.metadata["base"]["controller"] == "classical" and policy.metadata["training"]["steps"] == 67_200
+    assert policy.metadata["format_version"] == 3 and policy.residual.spec.acts_on == "action"  # read as it was
     env = BatchedTargetSearchEnv(config, batch_size=2, seed=3)
     env.reset()
     observation = env.step(np.zeros((2, 3, 2))).observation
