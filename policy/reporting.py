@@ -4,6 +4,8 @@ learning-curve PNG of one or several runs. `cfswarm learning-curves` uses it wit
 from __future__ import annotations
 
 import csv
+import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -90,36 +92,54 @@ def load_history(run_dir: Path) -> list[dict[str, Any]]:
         ]
 
 
-def plot_learning_curves(histories: dict[str, list[dict[str, Any]]], path: Path) -> None:
-    """Episodic return, final distance and collision rate against steps; one line per run."""
+History = list[dict[str, float]]
+
+# The paper's Fig. 6 panels, and the figures a run's evaluations are summarised by.
+PANELS = (
+    ("return", "episodic return (sum of step rewards)"),
+    ("d_final", "distance to the target at the final step"),
+    ("collisions", "collision rate (agent-agent + agent-obstacle)"),
+)
+FIGURES = ("return", "r_avg", "d_final", "collisions")
+LATE_FRACTION = 0.25  # a run's last quarter of steps: the mean of its evaluations there is less noisy than the last
+
+
+def metric(row: dict[str, float], prefix: str, key: str) -> float:
+    """One logged figure of a metrics.csv row (prefix "train_" or "eval_"); `collisions` sums both rates."""
+    if key == "collisions":
+        return row.get(f"{prefix}cr_aa", np.nan) + row.get(f"{prefix}cr_ao", np.nan)
+    return row.get(f"{prefix}{key}", np.nan)
+
+
+def aligned(runs: list[History], prefix: str, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """The steps at which every run logged the figure, and its values there (one row per run). Seeds of one
+    configuration log at the same steps; a run stopped early limits its arm to the steps it reached."""
+    tables = [
+        {row["step"]: value for row in history if not np.isnan(value := metric(row, prefix, key))} for history in runs
+    ]
+    steps = sorted(set(tables[0]).intersection(*tables[1:]))
+    return np.array(steps, dtype=float), np.array([[table[step] for step in steps] for table in tables])
+
+
+def plot_learning_curves(arms: dict[str, list[History]], path: Path) -> None:
+    """The paper's Fig. 6 panels against environment steps, one colour per arm (a configuration trained over one
+    or several seeds): the evaluations' mean over the seeds as a line with markers and their range (lowest to
+    highest seed) as a band; faint, the mean of the training episodes (which carry exploration noise)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = (
-        ("return", "episodic return (sum of step rewards)"),
-        ("d_final", "d_final"),
-        ("collisions", "collision rate"),
-    )
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for index, (label, history) in enumerate(histories.items()):
-        steps = [row["step"] for row in history]
-        for ax, (key, title) in zip(axes, panels):
-            for prefix, style in (("train_", "-"), ("eval_", "o--")):
-                if key == "collisions":
-                    values = [row.get(f"{prefix}cr_aa", np.nan) + row.get(f"{prefix}cr_ao", np.nan) for row in history]
-                else:
-                    values = [row.get(f"{prefix}{key}", np.nan) for row in history]
-                ax.plot(
-                    steps,
-                    values,
-                    style,
-                    color=f"C{index}",
-                    label=f"{label} ({prefix.rstrip('_')})",
-                    markersize=3,
-                    alpha=0.5 if prefix == "train_" else 1.0,
-                )
+    for index, (label, runs) in enumerate(arms.items()):
+        seeds = f", {len(runs)} seeds" if len(runs) > 1 else ""
+        for ax, (key, title) in zip(axes, PANELS):
+            steps, values = aligned(runs, "train_", key)
+            ax.plot(steps, values.mean(axis=0), "-", color=f"C{index}", alpha=0.35, label=f"{label} (train{seeds})")
+            steps, values = aligned(runs, "eval_", key)
+            ax.plot(steps, values.mean(axis=0), "o-", color=f"C{index}", markersize=3, label=f"{label} (eval{seeds})")
+            if len(runs) > 1:
+                ax.fill_between(steps, values.min(axis=0), values.max(axis=0), color=f"C{index}", alpha=0.2)
             ax.set_title(title)
             ax.set_xlabel("environment steps")
             ax.grid(alpha=0.3)
@@ -127,3 +147,75 @@ def plot_learning_curves(histories: dict[str, list[dict[str, Any]]], path: Path)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+@dataclass(frozen=True)
+class RunFigures:
+    """One run's evaluations: the last one, and the mean of those in the run's last quarter of steps."""
+
+    name: str
+    steps: int
+    updates: int
+    wall_s: float  # from the run's own rate (steps_per_s counts from its last start: a resumed run reads short)
+    final: dict[str, float]
+    late: dict[str, float]
+
+    @property
+    def updates_per_s(self) -> float:
+        return self.updates / self.wall_s
+
+    @classmethod
+    def of(cls, name: str, history: History) -> RunFigures:
+        evaluated = [row for row in history if not np.isnan(metric(row, "eval_", "r_avg"))]
+        if not evaluated:
+            raise ValueError(f"{name} has no evaluation yet (metrics.csv has no eval_ figures)")
+        last = history[-1]
+        late = [row for row in evaluated if row["step"] >= (1 - LATE_FRACTION) * last["step"]]
+        return cls(
+            name=name,
+            steps=int(last["step"]),
+            updates=int(last["updates"]),
+            wall_s=last["step"] / last["steps_per_s"],
+            final={key: metric(evaluated[-1], "eval_", key) for key in FIGURES},
+            late={key: float(np.mean([metric(row, "eval_", key) for row in late])) for key in FIGURES},
+        )
+
+
+def comparison(arms: dict[str, list[RunFigures]]) -> list[str]:
+    """One line per figure: each arm's late mean over its seeds with their range, and whether the arms' ranges
+    are disjoint (every seed of one arm beyond every seed of another), the test of a separation at this budget."""
+    lines = []
+    for key in FIGURES:
+        ranges = {label: [run.late[key] for run in runs] for label, runs in arms.items()}
+        spans = sorted((min(values), max(values)) for values in ranges.values())
+        disjoint = all(high < low for (_, high), (low, _) in zip(spans, spans[1:]))
+        cells = "; ".join(
+            f"{label} {np.mean(values):.3f} [{min(values):.3f}, {max(values):.3f}]" for label, values in ranges.items()
+        )
+        lines.append(f"{key:>10}: {cells}: {'separate' if disjoint else 'overlap'}")
+    return lines
+
+
+def group_by_arm(configs: dict[str, dict[str, Any]]) -> dict[str, list[str]]:
+    """Runs whose configurations differ only in `seed` are seeds of one arm. Each arm is named by the keys in
+    which the arms differ (e.g. "encoder = flatten"), a lone arm by its encoder."""
+    arms: dict[str, list[str]] = {}
+    settings: dict[str, dict[str, Any]] = {}
+    for name, config in configs.items():
+        rest = {key: value for key, value in config.items() if key != "seed"}
+        key = json.dumps(rest, sort_keys=True)
+        arms.setdefault(key, []).append(name)
+        settings[key] = rest
+    differing = sorted(
+        {
+            field
+            for rest in settings.values()
+            for field in rest
+            if len({repr(s.get(field)) for s in settings.values()}) > 1
+        }
+    )
+    names = {}
+    for key, rest in settings.items():
+        shown = differing or ["encoder"]
+        names[key] = ", ".join(f"{field} = {rest.get(field)}" for field in shown)
+    return {names[key]: runs for key, runs in arms.items()}

@@ -689,7 +689,7 @@ def train(
     finally:
         bar.close()
         logger.close()
-    plot_learning_curves({config.encoder: run.history}, out / "learning_curve.png")
+    plot_learning_curves({config.encoder: [run.history]}, out / "learning_curve.png")
     return run
 
 

@@ -1,9 +1,13 @@
-"""`cfswarm learning-curves RUN... --out PNG`: several training runs' curves in one figure (Fig. 6)."""
+"""`cfswarm learning-curves RUN... --out PNG`: training runs' curves in one figure, the runs that differ only in
+seed as one arm (its mean and range: the paper's Fig. 6), and the evaluation figures the arms compare by."""
 
 from __future__ import annotations
 
 NAME = "learning-curves"
-HELP = "plot the learning curves of several training runs in one PNG (e.g. the paper's Fig. 6 ablation)"
+HELP = (
+    "plot the learning curves of training runs in one PNG, runs that differ only in seed as one arm (mean and "
+    "range), and print each run's and arm's evaluation figures (e.g. the paper's Fig. 6 ablation)"
+)
 
 
 def add_arguments(parser) -> None:
@@ -15,16 +19,33 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from cfswarm.policy.reporting import load_history, plot_learning_curves
+    from cfswarm.policy.reporting import RunFigures, comparison, group_by_arm, load_history, plot_learning_curves
 
-    histories = {}
+    configs, histories, figures = {}, {}, {}
     for folder in map(Path, args.runs):
-        try:
-            config = json.loads((folder / "config.json").read_text())
-            histories[f"{folder.name}: {config['encoder']}"] = load_history(folder)
-        except (OSError, ValueError, KeyError) as error:
-            print(f"cfswarm learning-curves: {folder} is not a training run folder ({error})")
+        if folder.name in configs:
+            print(f"cfswarm learning-curves: two runs are named {folder.name}; give each run's folder its own name")
             return 2
-    plot_learning_curves(histories, Path(args.out))
+        try:
+            configs[folder.name] = json.loads((folder / "config.json").read_text())
+            histories[folder.name] = load_history(folder)
+            figures[folder.name] = RunFigures.of(folder.name, histories[folder.name])
+        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as error:
+            print(f"cfswarm learning-curves: {folder} is not a training run folder with evaluations ({error})")
+            return 2
+    arms = group_by_arm(configs)
+    plot_learning_curves({arm: [histories[name] for name in names] for arm, names in arms.items()}, Path(args.out))
+    for arm, names in arms.items():
+        print(f"{arm}: {len(names)} run(s)")
+        for name in names:
+            run = figures[name]
+            print(
+                f"  {name}: {run.steps} steps, {run.updates} updates in {run.wall_s / 60:.1f} min "
+                f"({run.updates_per_s:.2f} updates/s); last evaluation "
+                + ", ".join(f"{key} {value:.3f}" for key, value in run.final.items())
+            )
+    print("mean of the evaluations in each run's last quarter; over an arm's runs: mean [lowest, highest]")
+    for line in comparison({arm: [figures[name] for name in names] for arm, names in arms.items()}):
+        print(line)
     print(f"wrote {args.out}")
     return 0

@@ -1,5 +1,6 @@
 """MADDPG training smoke tests: finite losses, exact resume, export round trip, clear refusals."""
 
+import json
 import math
 import tomllib
 from dataclasses import replace
@@ -324,8 +325,9 @@ def test_train_and_export_commands_run_a_guided_configuration_end_to_end(tmp_pat
             [sys.executable, "-m", "cfswarm", *map(str, args)], capture_output=True, text=True, timeout=300
         )
 
-    trained = cfswarm("train", config, "--out", tmp_path / "run", "--no-progress")
+    trained = cfswarm("train", config, "--out", tmp_path / "run", "--no-progress", "--seed", 3)
     assert trained.returncode == 0, trained.stdout + trained.stderr
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["seed"] == 3  # --seed, not the default 1
     assert "trained 80 steps" in trained.stdout and f"cfswarm export {tmp_path / 'run' / BEST_NAME}" in trained.stdout
     exported = cfswarm("export", tmp_path / "run" / BEST_NAME, "--out", tmp_path / "policy")
     assert exported.returncode == 0, exported.stdout + exported.stderr
