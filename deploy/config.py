@@ -41,6 +41,7 @@ RECORD_GROUPS = (
 )
 CRAZYFLIE_URI_SCHEMES = ("radio://", "udp://", "usb://", "debug://")
 POSITION_MODES = ("broadcast", "unicast")
+COMMAND_MODES = ("broadcast", "unicast")  # [radio.commands] mode (docs/radio-model.md §11)
 RADIO_WORKER_MODES = ("in-process", "per-radio")  # docs/radio-model.md §9
 LINK_RECOVERIES = ("land", "rejoin")  # what a vehicle does when its lost link comes back (docs/lab-path.md §3)
 DONGLE_NAMES = ("crazyradio-pa", "crazyradio2", "crazyradio2-inline")  # docs/radio-model.md §2
@@ -196,6 +197,17 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class CommandsConfig:
+    """[radio.commands]: how takeoff, land, stop and the e-stop keep-alive of every Crazyflie of a radio go out
+    (docs/radio-model.md §11): "unicast", one link at a time, or "broadcast", one packet for the radio, sent
+    `repeats` times `interval_ms` apart (Crazyswarm2's 15 and 1 ms)."""
+
+    mode: str = "unicast"
+    repeats: int = 15
+    interval_ms: float = 1.0
+
+
+@dataclass(frozen=True)
 class RadioConfig:
     """How the Crazyflies' radios are used and what each can carry (docs/radio-model.md)."""
 
@@ -213,6 +225,7 @@ class RadioConfig:
     # "per-radio": each dongle's cflib links in a worker process of their own (docs/radio-model.md §9), the default
     # since they measured better at every swarm size tried; "in-process": all links in the station's process
     workers: str = "per-radio"
+    commands: CommandsConfig = CommandsConfig()  # all-vehicle commands: unicast or broadcast (§11)
 
 
 DISTRIBUTION_MODES = ("in-process", "zenoh")
@@ -758,6 +771,7 @@ def _radio(t: _Table) -> RadioConfig | None:
         workers=t.string("workers", default=RadioConfig.workers, choices=RADIO_WORKER_MODES),
     )
     broadcast = t.raw("broadcast", {})
+    commands = _commands(t.table("commands", required=False))
     t.done()
     if not isinstance(broadcast, dict) or not all(
         isinstance(v, str) and v.startswith("udp://") for v in broadcast.values()
@@ -772,9 +786,23 @@ def _radio(t: _Table) -> RadioConfig | None:
         values["mocap_rate_hz"],
         values["telemetry_hz"],
         values["workers"],
+        commands,
     ):
         return None
-    return RadioConfig(**values, broadcast=dict(broadcast))
+    return RadioConfig(**values, broadcast=dict(broadcast), commands=commands)
+
+
+def _commands(t: _Table) -> CommandsConfig | None:
+    values = dict(
+        mode=t.string("mode", default=CommandsConfig.mode, choices=COMMAND_MODES),
+        repeats=t.integer("repeats", default=CommandsConfig.repeats, low=1, high=100),
+        # a burst longer than a few tens of ms would hold the radio's pose broadcasts back (docs/radio-model.md §11)
+        interval_ms=t.number("interval_ms", default=CommandsConfig.interval_ms, low=0.0, high=20.0),
+    )
+    t.done()
+    if None in values.values():
+        return None
+    return CommandsConfig(**values)
 
 
 def _cross_checks(cfg: FlightConfig, problems: list[str]) -> None:

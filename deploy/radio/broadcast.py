@@ -1,5 +1,6 @@
 """Broadcast positions: the firmware's packed external positions, several Crazyflies per packet, once per
-frame per radio and never acknowledged (docs/radio-model.md §5, §6).
+frame per radio and never acknowledged (docs/radio-model.md §5, §6); and all-vehicle commands (takeoff, land,
+stop, the e-stop keep-alive), each repeated a few times 1 ms apart as Crazyswarm2 does (§11).
 
 `encode_positions` / `encode_poses` build the CRTP packets byte for byte as crazyflie-firmware's
 crtp_localization_service.c reads them; a broadcaster sends them: `UdpBroadcaster` to a virtual radio's
@@ -11,16 +12,19 @@ from __future__ import annotations
 
 import logging
 import math
+import queue
 import socket
 import struct
 import threading
+import time
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 from cfswarm.deploy.config import FlightConfig
-from cfswarm.deploy.radio.base import LinkError, Quaternion, Vector3
+from cfswarm.deploy.radio.base import LinkError, Quaternion, Vector3, require_finite
 from cfswarm.deploy.radio.crazyradio import POSES_PER_PACKET, POSITIONS_PER_PACKET
-from cfswarm.deploy.radio.radio_worker import RadioWorker, WorkerBroadcaster
+from cfswarm.deploy.radio.radio_worker import RadioWorker, WorkerBroadcaster, WorkerLink
 
 logger = logging.getLogger(__name__)
 
@@ -32,9 +36,9 @@ MM_LIMIT = 32767  # int16 millimetres
 BROADCAST_ADDRESS = (0xFF, 0xE7, 0xE7, 0xE7, 0xE7)  # the Crazyflie's broadcast pipe, as cflib orders addresses
 
 
-def _header(channel: int) -> int:
+def _header(channel: int, port: int = LOCALIZATION_PORT) -> int:
     # As cflib's CRTPPacket.header: port, the two link bits set, channel.
-    return (LOCALIZATION_PORT & 0x0F) << 4 | 0x3 << 2 | (channel & 0x03)
+    return (port & 0x0F) << 4 | 0x3 << 2 | (channel & 0x03)
 
 
 def _millimetres(position: Vector3) -> tuple[int, int, int] | None:
@@ -80,12 +84,127 @@ def encode_poses(entries: Iterable[tuple[int, Vector3, Quaternion]]) -> list[byt
     return [head + b"".join(items[k : k + POSES_PER_PACKET]) for k in range(0, len(items), POSES_PER_PACKET)]
 
 
+# ----- all-vehicle commands (docs/radio-model.md §11) -------------------------------------------------------
+# The packets cflib sends one Crazyflie for a takeoff, a land, a stop and the e-stop keep-alive, byte for byte;
+# the high-level commands carry group mask 0, which every Crazyflie takes as its own (ALL_GROUPS).
+
+
+def _high_level(payload: bytes) -> bytes:
+    from cflib.crtp.crtpstack import CRTPPort
+
+    return bytes((_header(0, CRTPPort.SETPOINT_HL),)) + payload
+
+
+def _generic_setpoint(channel: int, payload: bytes) -> bytes:
+    from cflib.crtp.crtpstack import CRTPPort
+
+    return bytes((_header(channel, CRTPPort.COMMANDER_GENERIC),)) + payload
+
+
+def _notify_setpoint_stop() -> bytes:
+    """p7/c1 notify-setpoint-stop (valid 0 ms): the streamed setpoints' priority falls, so the planner's count."""
+    from cflib.crazyflie.commander import META_COMMAND_CHANNEL, TYPE_META_COMMAND_NOTIFY_SETPOINT_STOP
+
+    return _generic_setpoint(META_COMMAND_CHANNEL, struct.pack("<BI", TYPE_META_COMMAND_NOTIFY_SETPOINT_STOP, 0))
+
+
+def _planner_move(command: int, height_m: float, duration_s: float) -> bytes:
+    """Takeoff 2 / land 2 `<BBff?f`: command, group mask, height (m, absolute), yaw 0 rad, use-current-yaw false,
+    duration (s), as cflib's HighLevelCommander packs them."""
+    from cflib.crazyflie.high_level_commander import HighLevelCommander
+
+    require_finite("every Crazyflie", "broadcast takeoff or landing (height, duration)", (height_m, duration_s))
+    return _high_level(struct.pack("<BBff?f", command, HighLevelCommander.ALL_GROUPS, height_m, 0.0, False, duration_s))
+
+
+def encode_takeoff(height_m: float, duration_s: float) -> list[bytes]:
+    """Every Crazyflie of the radio takes off: the notify-setpoint-stop, then the high-level takeoff, the two
+    packets CflibLink sends one of them (docs/lab-path.md §7)."""
+    from cflib.crazyflie.high_level_commander import HighLevelCommander
+
+    return [_notify_setpoint_stop(), _planner_move(HighLevelCommander.COMMAND_TAKEOFF_2, height_m, duration_s)]
+
+
+def encode_land(duration_s: float, height_m: float = 0.0) -> list[bytes]:
+    """Every Crazyflie of the radio lands: the notify-setpoint-stop, then the high-level land."""
+    from cflib.crazyflie.high_level_commander import HighLevelCommander
+
+    return [_notify_setpoint_stop(), _planner_move(HighLevelCommander.COMMAND_LAND_2, height_m, duration_s)]
+
+
+def encode_stop() -> list[bytes]:
+    """Every Crazyflie of the radio stops its motors: the high-level stop, then the stop setpoint (no latch)."""
+    from cflib.crazyflie.commander import SET_SETPOINT_CHANNEL, TYPE_STOP
+    from cflib.crazyflie.high_level_commander import HighLevelCommander
+
+    return [
+        _high_level(struct.pack("<BB", HighLevelCommander.COMMAND_STOP, HighLevelCommander.ALL_GROUPS)),
+        _generic_setpoint(SET_SETPOINT_CHANNEL, struct.pack("<B", TYPE_STOP)),
+    ]
+
+
+def encode_keep_alive() -> list[bytes]:
+    """The e-stop watchdog's keep-alive, supervisor p9/c1 `[0x04]` (what cflib sends at protocol 12)."""
+    from cflib.crazyflie.supervisor import CMD_EMERGENCY_STOP_WATCHDOG, SUPERVISOR_CH_COMMAND
+    from cflib.crtp.crtpstack import CRTPPort
+
+    return [bytes((_header(SUPERVISOR_CH_COMMAND, CRTPPort.SUPERVISOR), CMD_EMERGENCY_STOP_WATCHDOG))]
+
+
+@dataclass(frozen=True)
+class CommandRepeat:
+    """How often each broadcast command goes out: nothing acknowledges a broadcast, so it is repeated (Crazyswarm2's
+    defaults: 15 times, 1 ms apart, docs/radio-model.md §11)."""
+
+    repeats: int = 15
+    interval_s: float = 0.001
+
+
+class CommandRepeater:
+    """Sends each command's packets `repeats` times, `interval_s` apart, from a thread of its own, in the order given:
+    the caller (the tick) never waits, and a command is never replaced, unlike a frame of poses. `close` sends what
+    is still queued first (a last stop is not lost). `sent` counts the commands sent, `errors` the failed ones."""
+
+    def __init__(self, name: str, send_packets):
+        self.name = name
+        self.sent = 0
+        self.errors = 0
+        self._send_packets = send_packets
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name=f"broadcast commands {name}", daemon=True)
+        self._thread.start()
+
+    def send(self, packets: Sequence[bytes], repeat: CommandRepeat) -> None:
+        self._queue.put((list(packets), repeat))
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            packets, repeat = item
+            try:
+                for k in range(repeat.repeats):
+                    if k:
+                        time.sleep(repeat.interval_s)
+                    self._send_packets(packets)
+                self.sent += 1
+            except LinkError as error:  # counted; the next command tries again
+                self.errors += 1
+                if self.errors == 1:
+                    logger.warning("%s", error)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(2.0)
+
+
 class Broadcaster(Protocol):
-    """Sends CRTP packets (header byte + payload) to every Crazyflie of one radio, without acknowledgement."""
+    """Sends CRTP packets (header byte + payload) to every Crazyflie of one radio, without acknowledgement: a
+    frame's poses (`send`) or a command repeated (`send_command`)."""
 
     name: str
 
     def send(self, packets: Sequence[bytes]) -> None: ...
+
+    def send_command(self, packets: Sequence[bytes], repeat: CommandRepeat) -> None: ...
 
     def close(self) -> None: ...
 
@@ -103,6 +222,10 @@ class UdpBroadcaster:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if host.startswith("127."):  # the first sendto would bind an unbound socket to 0.0.0.0 (lab rule: loopback)
             self._sock.bind(("127.0.0.1", 0))
+        self.commands = CommandRepeater(name, self.send)
+
+    def send_command(self, packets: Sequence[bytes], repeat: CommandRepeat) -> None:
+        self.commands.send(packets, repeat)
 
     def send(self, packets: Sequence[bytes]) -> None:
         try:
@@ -112,6 +235,7 @@ class UdpBroadcaster:
             raise LinkError(f"radio {self.name!r}: broadcast to {self._address} failed: {error}") from error
 
     def close(self) -> None:
+        self.commands.close()
         self._sock.close()
 
 
@@ -182,24 +306,121 @@ class CrazyradioBroadcaster:
         self._radio.set_channel(channel)
         self._radio.set_data_rate(datarate)
         self._radio.set_address(BROADCAST_ADDRESS)
+        self._dongle = threading.Lock()  # frames and commands leave from two threads; the retry count is global
         self._sender = LatestFrameSender(name, self._send_frame)
+        self.commands = CommandRepeater(name, self._send_frame)
 
     def send(self, packets: Sequence[bytes]) -> None:
         self._sender.send(packets)
 
+    def send_command(self, packets: Sequence[bytes], repeat: CommandRepeat) -> None:
+        self.commands.send(packets, repeat)
+
     def _send_frame(self, packets: Sequence[bytes]) -> None:
-        try:
-            self._radio.set_arc(0)
-            for packet in packets:
-                self._radio.send_packet(packet)
-        except Exception as error:  # noqa: BLE001 - a USB error must not stop the tick
-            raise LinkError(f"radio {self.name!r}: broadcast failed: {error}") from error
-        finally:
-            self._radio.set_arc(self._restore_arc)
+        with self._dongle:
+            try:
+                self._radio.set_arc(0)
+                for packet in packets:
+                    self._radio.send_packet(packet)
+            except Exception as error:  # noqa: BLE001 - a USB error must not stop the tick
+                raise LinkError(f"radio {self.name!r}: broadcast failed: {error}") from error
+            finally:
+                self._radio.set_arc(self._restore_arc)
 
     def close(self) -> None:
         self._sender.close()
+        self.commands.close()
         self._radio.close()
+
+
+class RadioCommands:
+    """All-vehicle commands as broadcasts, per radio (`[radio.commands] mode = "broadcast"`, docs/radio-model.md
+    §11). `groups`: radio -> the indices (into the flight's links) of its Crazyflies; `keep_alive`: the e-stop
+    watchdog is armed, so its keep-alive goes out as one broadcast per radio too, from a thread of its own that
+    feeds every radio while the station's heartbeat is fresh, as each swarm's LinkKeeper feeds its links
+    (docs/lab-path.md §3). `owned`: the broadcasters opened for the commands alone, closed with them."""
+
+    def __init__(
+        self,
+        groups: Mapping[str, Sequence[int]],
+        broadcasters: Mapping[str, Broadcaster],
+        repeat: CommandRepeat,
+        keep_alive: bool,
+        owned: Iterable[str] = (),
+    ):
+        from cfswarm.deploy.radio.cflib_keeper import KEEP_ALIVE_PERIOD_S, STATION_SILENCE_S
+
+        self.groups = {radio: list(members) for radio, members in groups.items()}
+        self.broadcasters = dict(broadcasters)
+        self.repeat = repeat
+        self.keep_alive = keep_alive
+        self.sent: dict[str, int] = dict.fromkeys(self.groups, 0)  # commands per radio, each repeated
+        self._owned = list(owned)
+        self._heartbeat: float | None = None
+        self._period_s, self._silence_s = KEEP_ALIVE_PERIOD_S, STATION_SILENCE_S
+        self._stop = threading.Event()
+        self._keeper = threading.Thread(target=self._feed, name="broadcast keep-alive", daemon=True)
+        if keep_alive:
+            self._keeper.start()
+
+    @property
+    def members(self) -> set[int]:
+        """Every Crazyflie a radio's broadcast reaches."""
+        return {k for members in self.groups.values() for k in members}
+
+    def send(self, radio: str, packets: Sequence[bytes]) -> None:
+        """One command to every Crazyflie of `radio`, repeated; LinkError when that radio's worker is gone."""
+        self.broadcasters[radio].send_command(packets, self.repeat)
+        self.sent[radio] += 1
+
+    def heartbeat(self) -> None:
+        """The station is alive: for the next STATION_SILENCE_S every radio's keep-alive goes out."""
+        self._heartbeat = time.monotonic()
+
+    def _feed(self) -> None:
+        packets = encode_keep_alive()
+        while not self._stop.wait(self._period_s):
+            heartbeat = self._heartbeat
+            if heartbeat is None or time.monotonic() - heartbeat > self._silence_s:
+                continue  # a hung station goes quiet: the watchdog stops the Crazyflies
+            for radio in self.groups:
+                try:
+                    self.send(radio, packets)
+                except LinkError as error:  # that radio's worker is gone; the others are still fed
+                    logger.warning("%s", error)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._keeper.is_alive():
+            self._keeper.join(2.0)
+        for radio in self._owned:
+            self.broadcasters[radio].close()
+
+
+def open_radio_commands(
+    cfg: FlightConfig, links: Sequence[object], shared: Mapping[str, Broadcaster] | None = None
+) -> RadioCommands | None:
+    """The flight's RadioCommands when `[radio.commands]` asks for broadcast (else None): through the broadcasters
+    of `shared` (the pose forwarder's) where they serve the radio, else through broadcasters of their own, opened as
+    the forwarder's are (a radio worker's dongle through that worker). LinkError naming the fix when one cannot be
+    opened."""
+    from cfswarm.deploy.radio.crazyradio import radio_groups
+
+    commands = cfg.radio.commands
+    if commands.mode != "broadcast":
+        return None
+    groups = radio_groups(cfg)
+    shared = shared or {}
+    missing = [radio for radio in groups if radio not in shared]
+    workers = {radio: link.worker for radio in missing if isinstance(link := links[groups[radio][0]], WorkerLink)}
+    opened = open_broadcasters(cfg, missing, workers)
+    return RadioCommands(
+        groups,
+        {**{radio: shared[radio] for radio in groups if radio in shared}, **opened},
+        CommandRepeat(commands.repeats, commands.interval_ms / 1e3),
+        keep_alive=cfg.safety.estop_watchdog,
+        owned=opened,
+    )
 
 
 def open_broadcasters(
@@ -232,11 +453,19 @@ def open_broadcasters(
 
 __all__ = [
     "Broadcaster",
+    "CommandRepeat",
+    "CommandRepeater",
     "CrazyradioBroadcaster",
     "LatestFrameSender",
+    "RadioCommands",
     "UdpBroadcaster",
     "can_carry",
+    "encode_keep_alive",
+    "encode_land",
     "encode_poses",
     "encode_positions",
+    "encode_stop",
+    "encode_takeoff",
     "open_broadcasters",
+    "open_radio_commands",
 ]

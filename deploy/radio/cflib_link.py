@@ -395,15 +395,17 @@ class CflibLink:
         self._streaming_takes_over()
         self._cf_connected().commander.send_position_setpoint(*position, yaw_deg)
 
-    def takeoff(self, height_m: float, duration_s: float) -> None:
-        """Sent until the telemetry shows the planner climbing, for up to 2 s (docs/lab-path.md §8)."""
+    def takeoff(self, height_m: float, duration_s: float, broadcast: bool = False) -> None:
+        """Sent until the telemetry shows the planner climbing, for up to 2 s (docs/lab-path.md §8). `broadcast`:
+        the radio's broadcast sent it first (docs/radio-model.md §11), this link only repeats it if unconfirmed."""
         self._require_finite("take-off (height, duration)", height_m, duration_s)
-        self._planner_manoeuvre("takeoff", lambda hl: hl.takeoff(height_m, duration_s), takeoff_confirmed)
+        self._planner_manoeuvre("takeoff", lambda hl: hl.takeoff(height_m, duration_s), takeoff_confirmed, broadcast)
 
-    def land(self, duration_s: float, height_m: float = 0.0) -> None:
-        """Sent until the telemetry shows the planner descending (or not flying), for up to 2 s (§8)."""
+    def land(self, duration_s: float, height_m: float = 0.0, broadcast: bool = False) -> None:
+        """Sent until the telemetry shows the planner descending (or not flying), for up to 2 s (§8); `broadcast`
+        as for takeoff."""
         self._require_finite("landing (height, duration)", height_m, duration_s)
-        self._planner_manoeuvre("land", lambda hl: hl.land(height_m, duration_s), land_confirmed)
+        self._planner_manoeuvre("land", lambda hl: hl.land(height_m, duration_s), land_confirmed, broadcast)
 
     def manoeuvre_reports(self) -> list[ManoeuvreReport]:
         return self._manoeuvres.take_reports()
@@ -428,9 +430,14 @@ class CflibLink:
     def start_trajectory(self, trajectory_id: int = 1, time_scale: float = 1.0, relative: bool = False) -> None:
         self._high_level().start_trajectory(trajectory_id, time_scale, relative_position=relative)
 
-    def stop(self) -> None:
+    def stop(self, broadcast: bool = False) -> None:
         """Motors off now: stops the planner and sends the stop setpoint (no latch), 10 times in 0.5 s, since
-        a stop that is lost leaves the motors running (docs/lab-path.md §8)."""
+        a stop that is lost leaves the motors running (docs/lab-path.md §8). `broadcast`: the radio's broadcast
+        carried it, with its own repeats (docs/radio-model.md §11); this link only ends its manoeuvre."""
+        if broadcast:
+            self._manoeuvres.cancel()
+            self._low_level_streaming = True
+            return
         cf = self._cf_connected()
 
         def send() -> None:
@@ -461,7 +468,7 @@ class CflibLink:
         cf.supervisor.send_emergency_stop_watchdog()
         return True
 
-    def _planner_manoeuvre(self, name: str, command, confirm) -> None:
+    def _planner_manoeuvre(self, name: str, command, confirm, broadcast: bool = False) -> None:
         cf = self._cf_connected()
         self._low_level_streaming = False
 
@@ -470,7 +477,7 @@ class CflibLink:
             cf.commander.send_notify_setpoint_stop()
             command(cf.high_level_commander)
 
-        self._manoeuvres.start(Repeated(name, send, confirm))
+        self._manoeuvres.start(Repeated(name, send, confirm), broadcast)
 
     def _streaming_takes_over(self) -> None:
         """A streamed setpoint outranks the planner: a manoeuvre still repeating would fight it."""

@@ -89,15 +89,18 @@ class ManoeuvreRepeater:
         self._lock = threading.Lock()
         self.sends = 0  # every send of every manoeuvre, the first ones included
 
-    def start(self, manoeuvre: Repeated) -> None:
-        """Sends it now (a LinkError from the first send reaches the caller), then repeats it in the background."""
+    def start(self, manoeuvre: Repeated, broadcast: bool = False) -> None:
+        """Sends it now (a LinkError from the first send reaches the caller), then repeats it in the background.
+        `broadcast`: the radio's broadcast was the first send (docs/radio-model.md §11); only the repeats, when
+        the telemetry does not confirm it, go from this link."""
         self.cancel()
         before = self._telemetry()
         started_ns = time.monotonic_ns()
-        manoeuvre.send()
+        if not broadcast:
+            manoeuvre.send()
         cancel = threading.Event()
         with self._lock:
-            self.sends += 1
+            self.sends += 0 if broadcast else 1
             self._cancel = cancel
         threading.Thread(
             target=self._repeat,

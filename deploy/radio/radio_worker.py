@@ -77,9 +77,16 @@ class _Broadcasts:
             self.by_radio[radio] = CrazyradioBroadcaster(radio)  # LinkError naming the dongle and the fix
 
     def send(self, radio: str, packets: list[bytes]) -> None:
+        self._opened(radio).send(packets)
+
+    def send_command(self, radio: str, packets: list[bytes], repeat: Any) -> None:
+        """An all-vehicle command, repeated by the broadcaster's own thread (docs/radio-model.md §11)."""
+        self._opened(radio).send_command(packets, repeat)
+
+    def _opened(self, radio: str) -> Any:
         if radio not in self.by_radio:
             raise LinkError(f"radio {radio!r}: no broadcaster open in this worker")
-        self.by_radio[radio].send(packets)
+        return self.by_radio[radio]
 
     def close(self, radio: str) -> None:
         broadcaster = self.by_radio.pop(radio, None)
@@ -220,16 +227,16 @@ class WorkerLink:
         require_finite(self.name, "position setpoint", (*position, yaw_deg))
         self._cast("send_position", position, yaw_deg)
 
-    def takeoff(self, height_m: float, duration_s: float) -> None:
+    def takeoff(self, height_m: float, duration_s: float, broadcast: bool = False) -> None:
         require_finite(self.name, "take-off (height, duration)", (height_m, duration_s))
-        self._cast("takeoff", height_m, duration_s)
+        self._cast("takeoff", height_m, duration_s, broadcast)
 
-    def land(self, duration_s: float, height_m: float = 0.0) -> None:
+    def land(self, duration_s: float, height_m: float = 0.0, broadcast: bool = False) -> None:
         require_finite(self.name, "landing (height, duration)", (height_m, duration_s))
-        self._cast("land", duration_s, height_m)
+        self._cast("land", duration_s, height_m, broadcast)
 
-    def stop(self) -> None:
-        self._cast("stop")
+    def stop(self, broadcast: bool = False) -> None:
+        self._cast("stop", broadcast)
 
     def emergency_stop(self) -> None:
         self._cast("emergency_stop")
@@ -449,6 +456,9 @@ class WorkerBroadcaster:
 
     def send(self, packets: Sequence[bytes]) -> None:
         self.worker.cast(BROADCASTS, "send", (self.name, list(packets)))
+
+    def send_command(self, packets: Sequence[bytes], repeat: Any) -> None:
+        self.worker.cast(BROADCASTS, "send_command", (self.name, list(packets), repeat))
 
     def close(self) -> None:
         try:

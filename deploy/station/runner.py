@@ -30,6 +30,7 @@ from cfswarm.deploy.config import FlightConfig, config_to_dict, landing_warnings
 from cfswarm.deploy.operator import OperatorCalls
 from cfswarm.deploy.pose_forwarding import make_pose_forwarder
 from cfswarm.deploy.radio.base import LinkError
+from cfswarm.deploy.radio.broadcast import open_radio_commands
 from cfswarm.deploy.radio.radio_worker import held_casts
 from cfswarm.deploy.recording.live import (
     LIVE_SOURCE,
@@ -426,6 +427,19 @@ def forward_poses(station: Station, links, mocap, stack: contextlib.ExitStack):
     return forwarder
 
 
+def broadcast_commands(station: Station, links, forwarder, stack: contextlib.ExitStack) -> None:
+    """`[radio.commands] mode = "broadcast"`: from now until the stack closes, all-vehicle takeoffs, landings, stops and
+    keep-alives go out as each radio's broadcasts (docs/radio-model.md §11), through the pose forwarder's broadcasters
+    where it has them; LinkError (naming the fix) when a radio cannot broadcast."""
+    if station.streamer is None:  # nothing is sent without links
+        return
+    commands = open_radio_commands(station.cfg, links, getattr(forwarder, "broadcasters", None))
+    if commands is None:
+        return
+    station.streamer.commands = commands
+    stack.callback(commands.close)
+
+
 def land_lost_agents(
     station: Station, requests: tuple[Operator, ...], lost: set[int], t_ns: int, view
 ) -> tuple[Operator, ...]:
@@ -676,7 +690,8 @@ def fly(
             stack.callback(pipeline.close)
         station = Station(cfg, policy, seeds, environment, links, station_recorder, pipeline=pipeline)
         stack.callback(station.close)
-        forward_poses(station, links, mocap, stack)
+        forwarder = forward_poses(station, links, mocap, stack)
+        broadcast_commands(station, links, forwarder, stack)
         # The policy worker holds the GIL in its Python-level stretches; a short switch interval keeps the
         # loop thread from waiting the default 5 ms each time it needs the GIL back.
         stack.callback(sys.setswitchinterval, sys.getswitchinterval())

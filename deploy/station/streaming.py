@@ -12,6 +12,7 @@ from typing import Sequence
 
 from cfswarm.deploy.config import FlightConfig
 from cfswarm.deploy.radio.base import LinkError, VehicleLink
+from cfswarm.deploy.radio.broadcast import RadioCommands, encode_land, encode_stop, encode_takeoff
 from cfswarm.deploy.radio.radio_worker import held_casts
 from cfswarm.deploy.station.events import Severity, StationEvent
 from cfswarm.deploy.trajectory_file import TRAJECTORY_ID
@@ -38,12 +39,19 @@ def stream_period_ns(cfg: FlightConfig) -> int:
 MANOEUVRE_SOURCE = "radio"  # the source of a repeated manoeuvre's event
 
 
+BROADCAST_KINDS = (SetpointKind.TAKEOFF, SetpointKind.LAND, SetpointKind.STOP)  # what a radio may broadcast (§11)
+
+
 class SetpointStreamer:
     """Sends one tick's setpoints, and tells every vehicle's link that the station is alive (each backend
-    feeds its vehicle's dead-man from a thread of its own, also across a dropout: docs/lab-path.md §3)."""
+    feeds its vehicle's dead-man from a thread of its own, also across a dropout: docs/lab-path.md §3).
+    With `commands` (`[radio.commands] mode = "broadcast"`, docs/radio-model.md §11) a takeoff, land or stop that
+    every Crazyflie of a radio gets alike in one tick goes out as that radio's broadcast, and so does the keep-alive;
+    a manoeuvre for only some of them stays unicast."""
 
-    def __init__(self, links: Sequence[VehicleLink]):
+    def __init__(self, links: Sequence[VehicleLink], commands: RadioCommands | None = None):
         self.links = list(links)
+        self.commands = commands
 
     def send(self, setpoints: Sequence[Setpoint], keep_alive: bool) -> list[str]:
         """Returns one problem line per failed send (the caller logs them as events). The links in a radio worker
@@ -52,12 +60,48 @@ class SetpointStreamer:
             problems = self._send(setpoints, keep_alive)
         return problems + unsent
 
+    def _broadcast(self, setpoints: Sequence[Setpoint], problems: list[str]) -> set[int]:
+        """Broadcasts the manoeuvres each radio's Crazyflies all get alike; returns the agents they reached."""
+        if self.commands is None:
+            return set()
+        manoeuvres = {s.agent: s for s in setpoints if s.kind in BROADCAST_KINDS}
+        reached: set[int] = set()
+        for radio, members in self.commands.groups.items():
+            alike = {
+                (manoeuvres[k].kind, manoeuvres[k].height_m, manoeuvres[k].duration_s)
+                for k in members
+                if k in manoeuvres
+            }
+            if len(alike) != 1 or not all(k in manoeuvres for k in members):
+                continue
+            kind, height_m, duration_s = alike.pop()
+            try:
+                if kind is SetpointKind.TAKEOFF:
+                    self.commands.send(radio, encode_takeoff(height_m, duration_s))
+                elif kind is SetpointKind.LAND:
+                    self.commands.send(radio, encode_land(duration_s))
+                else:
+                    self.commands.send(radio, encode_stop())
+            except LinkError as error:
+                problems.append(f"radio {radio}: {kind.value} broadcast not sent: {error}; sent to each instead")
+                continue
+            reached.update(members)
+        return reached
+
     def _send(self, setpoints: Sequence[Setpoint], keep_alive: bool) -> list[str]:
-        problems = []
+        problems: list[str] = []
+        broadcast = self._broadcast(setpoints, problems)
         for setpoint in setpoints:
             link = self.links[setpoint.agent]
             try:
-                if setpoint.kind is SetpointKind.VELOCITY:
+                if setpoint.agent in broadcast:  # the radio sent it; the link watches it and repeats if unconfirmed
+                    if setpoint.kind is SetpointKind.TAKEOFF:
+                        link.takeoff(setpoint.height_m, setpoint.duration_s, broadcast=True)
+                    elif setpoint.kind is SetpointKind.LAND:
+                        link.land(setpoint.duration_s, broadcast=True)
+                    else:
+                        link.stop(broadcast=True)
+                elif setpoint.kind is SetpointKind.VELOCITY:
                     link.send_velocity(setpoint.velocity)
                 elif setpoint.kind is SetpointKind.TAKEOFF:
                     link.takeoff(setpoint.height_m, setpoint.duration_s)
@@ -68,9 +112,20 @@ class SetpointStreamer:
                 else:
                     link.stop()
             except (LinkError, OSError) as error:
-                problems.append(f"{link.name}: {setpoint.kind.value} not sent: {error}")
+                if setpoint.agent in broadcast:
+                    problems.append(
+                        f"{link.name}: {setpoint.kind.value} broadcast, but its link cannot repeat it: {error}"
+                    )
+                else:
+                    problems.append(f"{link.name}: {setpoint.kind.value} not sent: {error}")
         if keep_alive:
-            for link in self.links:
+            fed_by_radio = set()
+            if self.commands is not None and self.commands.keep_alive:
+                self.commands.heartbeat()
+                fed_by_radio = self.commands.members
+            for index, link in enumerate(self.links):
+                if index in fed_by_radio:
+                    continue
                 try:
                     link.keep_alive()
                 except (LinkError, OSError) as error:

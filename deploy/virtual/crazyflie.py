@@ -45,6 +45,9 @@ logger = logging.getLogger(__name__)
 SESSION_TIMEOUT_S = 1.0  # CONFIG_RADIO_ACTIVITY_TIMEOUT_MS
 MAX_DATAGRAM = 1 + MAX_PAYLOAD
 READS_PER_TURN = 64  # datagrams drained per socket per loop turn, so one busy peer cannot starve the rest
+# The ports a broadcast is served on: F serves every port (radiolink.c queues a broadcast as a unicast packet), but
+# those of requests that cflib matches to a reply (log, param, mem, platform) make no sense without a session.
+BROADCAST_PORTS = (Port.LOCALIZATION, Port.COMMANDER, Port.GENERIC_SETPOINT, Port.HIGH_LEVEL, Port.SUPERVISOR)
 LOW_BATTERY_V, SHUTDOWN_BATTERY_V = 3.2, 3.0  # F PM_BAT_LOW_VOLTAGE, the cut-off
 
 
@@ -609,19 +612,29 @@ class VirtualCrazyflie:
         self._send_raw(data, address)
 
     def on_broadcast(self, data: bytes, now: float) -> None:
-        """A broadcast of its radio: never acknowledged, no session, no reply (F radiolink.c RAW_BROADCAST).
-        Only localization is served: every vehicle reads the packed entries and keeps its own."""
+        """A broadcast of its radio: never acknowledged, no session (F radiolink.c RAW_BROADCAST puts it in the
+        same CRTP queue as a unicast packet, docs/radio-model.md §11). Served: localization (every vehicle reads
+        the packed entries and keeps its own; the legacy emergency stop), the setpoint ports, the high-level
+        commander (its group mask decides) and the supervisor's commands. A reply the firmware queues (the
+        high-level status) rides on the next acknowledgement of its link: here, to each session it has."""
         self.stats.broadcasts += 1
-        if not data or len(data) > MAX_DATAGRAM or is_null_header(data[0]):
+        if not data or len(data) > MAX_DATAGRAM or is_null_header(data[0]) or self.power is not platform.Power.ON:
             return
         pk = Packet.decode(data)
-        if pk.port != Port.LOCALIZATION or not pk.payload:
+        if pk.port not in BROADCAST_PORTS or not pk.payload:
             self._bad("unknown_port", f"broadcast on port {pk.port} channel {pk.channel}")
             return
         try:
-            self._localization(pk.channel, pk.payload, now)
+            reply = self._port_handlers[pk.port](pk.channel, pk.payload, None, now)
         except (struct.error, IndexError, ValueError) as exc:
             self._bad("garbled", f"malformed broadcast {pk.payload.hex()}: {exc}")
+            return
+        if reply is False:
+            self._bad("unknown_channel", f"broadcast on port {pk.port} channel {pk.channel}")
+        elif reply is not None:
+            for session in self.sessions.values():
+                self._send(Packet(pk.port, pk.channel, reply), session.address)
+        self.deadline = min(self.deadline, now)  # a takeoff or a stop may have started timers
 
     def _send_raw(self, data: bytes, address: tuple[str, int]) -> None:
         if self._faults.outage:

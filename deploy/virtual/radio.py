@@ -56,6 +56,7 @@ class RadioStats:
     uplink: int = 0
     downlink: int = 0
     broadcasts: int = 0
+    command_broadcasts: int = 0  # of them, all-vehicle commands (not localization), each repeat counted
     retries: int = 0
     address_switches: int = 0
     dropped_uplink: int = 0  # stream packets pushed out of a full queue
@@ -85,7 +86,7 @@ class VirtualRadio:
         self.stats = RadioStats()
         self._members: list[_Member] = []
         self._index: dict[int, int] = {}  # id(crazyflie) -> member index
-        self._broadcasts: collections.deque = collections.deque()  # (t_arrived, data)
+        self._broadcasts: collections.deque = collections.deque()  # (t_arrived, data, stream)
         self._turn = 0
         self._last_target: int | None = None
         self._busy_until = 0.0
@@ -139,18 +140,21 @@ class VirtualRadio:
             self.stats.dropped_downlink += 1
 
     def broadcast(self, data: bytes, now: float) -> None:
-        """A broadcast packet for every Crazyflie of the radio (never acknowledged, best effort)."""
-        if len(self._broadcasts) >= self.profile.stream_queue * max(1, len(self._members)):
-            self._broadcasts.popleft()
-            self._pending -= 1
+        """A broadcast packet for every Crazyflie of the radio (never acknowledged). Over budget the oldest stream
+        broadcast (poses, a stop setpoint) is pushed out; a command (takeoff, land, the keep-alive) waits, as the
+        station's sender waits for the dongle (docs/radio-model.md §11)."""
+        stream = is_stream(data)
+        if self._enqueue(
+            self._broadcasts, (now, data, None, stream), stream, self.profile.stream_queue * max(1, len(self._members))
+        ):
             self.stats.dropped_broadcasts += 1
-        self._broadcasts.append((now, data))
-        self._pending += 1
 
-    def _enqueue(self, queue: collections.deque, item: tuple, stream: bool) -> bool:
-        """Append; True when a stream packet had to be pushed out to make room."""
+    def _enqueue(self, queue: collections.deque, item: tuple, stream: bool, limit: int | None = None) -> bool:
+        """Append; True when a stream packet had to be pushed out to make room (more than `limit`, by default
+        `stream_queue`, stream packets queued)."""
         dropped = False
-        if stream and sum(1 for entry in queue if entry[3]) >= self.profile.stream_queue:
+        limit = self.profile.stream_queue if limit is None else limit
+        if stream and sum(1 for entry in queue if entry[3]) >= limit:
             for k, entry in enumerate(queue):
                 if entry[3]:
                     del queue[k]
@@ -171,11 +175,12 @@ class VirtualRadio:
         profile, stats = self.profile, self.stats
         while self._pending and self._busy_until <= now:
             if self._broadcasts:
-                arrived, data = self._broadcasts.popleft()
+                arrived, data, _address, stream = self._broadcasts.popleft()
                 self._pending -= 1
                 cost = profile.packet_s + self._switch(-1)
-                self._account(arrived, now, cost, stream=True)
+                self._account(arrived, now, cost, stream)
                 stats.broadcasts += 1
+                stats.command_broadcasts += data[0] >> 4 != Port.LOCALIZATION
                 for member in self._members:
                     member.crazyflie.on_broadcast(data, now)
                 continue

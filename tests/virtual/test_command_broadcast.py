@@ -1,0 +1,182 @@
+"""All-vehicle commands as broadcasts (docs/radio-model.md §11): the packets against the firmware's layout, the
+virtual radio delivering one broadcast to every Crazyflie of its channel (each repeat counted), the repeater, and
+the streamer choosing broadcast only where a whole radio gets the same manoeuvre."""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+
+import pytest
+
+from cfswarm.deploy.config import ConfigError, parse_config
+from cfswarm.deploy.radio.base import LinkError
+from cfswarm.deploy.radio.broadcast import (
+    CommandRepeat,
+    CommandRepeater,
+    RadioCommands,
+    UdpBroadcaster,
+    encode_keep_alive,
+    encode_land,
+    encode_stop,
+    encode_takeoff,
+)
+from cfswarm.deploy.station.streaming import Setpoint, SetpointKind, SetpointStreamer
+from cfswarm.deploy.virtual import VirtualSwarm
+
+RADIO = "radio://0/80/2M"
+NOTIFY = bytes.fromhex("7d" + "00" + "00000000")  # p7/c1: notify-setpoint-stop, valid 0 ms
+
+
+def test_takeoff_and_land_are_the_notify_then_the_high_level_command_with_group_mask_0():
+    # F crtp_commander_high_level.c struct data_takeoff_2 / data_land_2: {u8 groupMask; float height; float yaw;
+    # bool useCurrentYaw; float duration}, after the command byte (7 takeoff 2, 8 land 2), on p8/c0.
+    takeoff = encode_takeoff(0.5, 2.0)
+    assert takeoff[0] == NOTIFY
+    assert takeoff[1] == bytes((0x8C, 7, 0)) + struct.pack("<f", 0.5) + bytes(4) + b"\x00" + struct.pack("<f", 2.0)
+    land = encode_land(2.5)
+    assert land[0] == NOTIFY
+    assert land[1].hex() == "8c" + "08" + "00" + "00000000" + "00000000" + "00" + struct.pack("<f", 2.5).hex()
+    assert all(len(p) <= 31 for p in takeoff + land)
+
+
+def test_stop_and_keep_alive_are_the_firmware_commands():
+    assert encode_stop() == [bytes.fromhex("8c0300"), bytes.fromhex("7c00")]  # HL stop (mask 0), the stop setpoint
+    assert encode_keep_alive() == [bytes.fromhex("9d04")]  # supervisor p9/c1 CMD_EMERGENCY_STOP_WATCHDOG
+
+
+def test_a_non_finite_takeoff_is_refused_before_anything_is_sent():
+    with pytest.raises(LinkError, match="height"):
+        encode_takeoff(float("nan"), 2.0)
+
+
+def test_the_repeater_sends_each_command_the_given_times_in_order_without_holding_the_caller():
+    sent: list[bytes] = []
+    repeater = CommandRepeater(RADIO, lambda packets: sent.extend(packets))
+    started = time.monotonic()
+    repeater.send([b"a", b"b"], CommandRepeat(repeats=3, interval_s=0.01))
+    repeater.send([b"c"], CommandRepeat(repeats=2, interval_s=0.0))
+    assert time.monotonic() - started < 0.01  # the caller (the tick) never waits for the repeats
+    repeater.close()  # what is queued still goes out
+    assert sent == [b"a", b"b"] * 3 + [b"c"] * 2
+    assert repeater.sent == 2 and repeater.errors == 0
+
+
+def _swarm(count: int = 4):
+    names = [f"cf{k}" for k in range(count)]
+    return VirtualSwarm(count=count, base_port=0, body_names=names, radios=[RADIO] * count, radio_ids=list(range(count)))
+
+
+def test_one_broadcast_takes_off_lands_and_stops_every_crazyflie_of_the_radio_and_counts_its_repeats():
+    repeat = CommandRepeat(repeats=15, interval_s=0.001)
+    with _swarm() as swarm:
+        broadcaster = UdpBroadcaster(RADIO, swarm.broadcast_uris[RADIO])
+        try:
+            broadcaster.send_command(encode_takeoff(0.3, 0.5), repeat)
+            assert swarm.wait_until(lambda: all(cf.true_position[2] > 0.2 for cf in swarm.crazyflies), 3.0)
+            broadcaster.send_command(encode_land(0.5), repeat)
+            assert swarm.wait_until(lambda: all(cf.true_position[2] < 0.05 for cf in swarm.crazyflies), 3.0)
+            broadcaster.send_command(encode_stop(), repeat)
+            assert swarm.wait_until(lambda: swarm.radio_stats()[0]["command_broadcasts"] == 3 * 2 * 15, 2.0)
+        finally:
+            broadcaster.close()
+        stats = swarm.radio_stats()[0]
+        assert stats["broadcasts"] == 90 and stats["dropped_broadcasts"] == 0
+        assert all(cf.stats.broadcasts == 90 for cf in swarm.crazyflies)  # each repeat reached every one
+        assert not any(cf.high_level.active for cf in swarm.crazyflies)
+        assert not any(cf.is_locked for cf in swarm.crazyflies)  # a stop is no emergency stop: no reboot needed
+
+
+@pytest.mark.parametrize("packet", ["9d03", "6d03"], ids=["supervisor", "localization"])
+def test_an_emergency_stop_broadcast_locks_every_crazyflie(packet):
+    with _swarm(3) as swarm:
+        broadcaster = UdpBroadcaster(RADIO, swarm.broadcast_uris[RADIO])
+        try:
+            broadcaster.send_command([bytes.fromhex(packet)], CommandRepeat(repeats=2, interval_s=0.0))
+            assert swarm.wait_until(lambda: all(cf.is_locked for cf in swarm.crazyflies), 2.0)
+        finally:
+            broadcaster.close()
+
+
+def test_the_broadcast_keep_alive_feeds_every_watchdog_while_the_station_beats_and_stops_when_it_is_quiet():
+    with _swarm(3) as swarm:
+        broadcaster = UdpBroadcaster(RADIO, swarm.broadcast_uris[RADIO])
+        commands = RadioCommands({RADIO: [0, 1, 2]}, {RADIO: broadcaster}, CommandRepeat(2, 0.0), keep_alive=True)
+        try:
+            time.sleep(0.3)
+            assert commands.sent[RADIO] == 0  # no heartbeat yet: nothing armed
+            commands.heartbeat()
+            assert swarm.wait_until(
+                lambda: all(cf.supervisor.emergency_watchdog_deadline < float("inf") for cf in swarm.crazyflies), 2.0
+            )
+        finally:
+            commands.close()
+            broadcaster.close()
+        assert commands.sent[RADIO] >= 1
+
+
+class FakeLink:
+    def __init__(self, name: str):
+        self.name = name
+        self.calls: list[tuple] = []
+
+    def takeoff(self, height_m, duration_s, broadcast=False):
+        self.calls.append(("takeoff", height_m, duration_s, broadcast))
+
+    def land(self, duration_s, broadcast=False):
+        self.calls.append(("land", duration_s, broadcast))
+
+    def stop(self, broadcast=False):
+        self.calls.append(("stop", broadcast))
+
+    def keep_alive(self):
+        self.calls.append(("keep_alive",))
+
+
+class FakeBroadcaster:
+    def __init__(self):
+        self.commands: list[list[bytes]] = []
+        self.lock = threading.Lock()
+
+    def send_command(self, packets, repeat):
+        self.commands.append(list(packets))
+
+
+def test_the_streamer_broadcasts_only_what_a_whole_radio_gets_alike():
+    links = [FakeLink(f"cf{k}") for k in range(5)]
+    a, b = FakeBroadcaster(), FakeBroadcaster()
+    commands = RadioCommands({"A": [0, 1, 2], "B": [3, 4]}, {"A": a, "B": b}, CommandRepeat(), keep_alive=True)
+    try:
+        streamer = SetpointStreamer(links, commands)
+        takeoff = [Setpoint(k, SetpointKind.TAKEOFF, height_m=0.5, duration_s=2.0) for k in range(3)]
+        other = [Setpoint(3, SetpointKind.TAKEOFF, height_m=0.5, duration_s=2.0), Setpoint(4, SetpointKind.STOP)]
+        assert streamer.send(takeoff + other, keep_alive=True) == []
+    finally:
+        commands.close()
+    assert a.commands == [encode_takeoff(0.5, 2.0)] and b.commands == []  # radio B's two differ: unicast
+    assert [link.calls for link in links[:3]] == [[("takeoff", 0.5, 2.0, True)]] * 3  # they watch it, repeat if needed
+    assert links[3].calls == [("takeoff", 0.5, 2.0, False)] and links[4].calls == [("stop", False)]
+    assert commands.members == {0, 1, 2, 3, 4}  # fed by the radios' keep-alive: no link sends its own
+
+
+def test_the_commands_key_is_validated(tmp_path):
+    import tomllib
+
+    from cfswarm.deploy.config import default_dry_run_config_path
+
+    text = default_dry_run_config_path().read_text()
+
+    def parse_with(table: str):
+        return parse_config(tomllib.loads(text + table), base_dir=default_dry_run_config_path().parent)
+
+    good = parse_with('\n[radio.commands]\nmode = "broadcast"\ninterval_ms = 2\n')
+    assert (good.radio.commands.mode, good.radio.commands.repeats, good.radio.commands.interval_ms) == (
+        "broadcast",
+        15,
+        2.0,
+    )
+    with pytest.raises(ConfigError) as error:
+        parse_with('\n[radio.commands]\nmode = "multicast"\nrepeats = 0\nrepeat = 3\n')
+    message = str(error.value)
+    assert "radio.commands.mode" in message and "radio.commands.repeats" in message and "did you mean" in message
