@@ -26,6 +26,10 @@ CONFIRM_WINDOW_S = 2.0
 MOVING_MPS = 0.05  # the vertical speed that shows the planner flies the manoeuvre (noise is well below it)
 STOP_REPEATS = 10
 STOP_PERIOD_S = 0.05
+# After a broadcast first send (docs/radio-model.md §11), whose own repeats cover a lost packet, the link waits this
+# long before repeating unicast: about when a landing's descent shows in the telemetry (docs/lab-path.md §8), so a
+# manoeuvre that got through is confirmed first, and one that did not still has a second before the watchdog.
+BROADCAST_QUIET_S = 0.5
 
 # (telemetry now, the first send's time, the telemetry before it) -> what confirms the manoeuvre, or None
 Confirmation = Callable[[Telemetry, int, Telemetry], "str | None"]
@@ -102,9 +106,10 @@ class ManoeuvreRepeater:
         with self._lock:
             self.sends += 0 if broadcast else 1
             self._cancel = cancel
+        quiet_until_ns = started_ns + round(BROADCAST_QUIET_S * 1e9) if broadcast else started_ns
         threading.Thread(
             target=self._repeat,
-            args=(manoeuvre, started_ns, before, cancel),
+            args=(manoeuvre, started_ns, before, cancel, quiet_until_ns),
             daemon=True,
             name=f"cflib-{manoeuvre.name}-{self.vehicle}",
         ).start()
@@ -122,7 +127,9 @@ class ManoeuvreRepeater:
             reports.append(self._reports.popleft())
         return reports
 
-    def _repeat(self, manoeuvre: Repeated, started_ns: int, before: Telemetry, cancel: threading.Event) -> None:
+    def _repeat(
+        self, manoeuvre: Repeated, started_ns: int, before: Telemetry, cancel: threading.Event, quiet_until_ns: int
+    ) -> None:
         sends, deadline_ns = 1, started_ns + round(manoeuvre.window_s * 1e9)
         confirmed_by = None
         while not cancel.wait(manoeuvre.period_s):
@@ -132,6 +139,8 @@ class ManoeuvreRepeater:
                     break
             elif sends >= manoeuvre.repeats:
                 break
+            if time.monotonic_ns() < quiet_until_ns:
+                continue  # the broadcast's repeats are still the better bet
             try:
                 manoeuvre.send()
             except Exception as error:  # noqa: BLE001 - the link went down or was closed: say so, stop repeating

@@ -65,7 +65,9 @@ def test_the_repeater_sends_each_command_the_given_times_in_order_without_holdin
 
 def _swarm(count: int = 4):
     names = [f"cf{k}" for k in range(count)]
-    return VirtualSwarm(count=count, base_port=0, body_names=names, radios=[RADIO] * count, radio_ids=list(range(count)))
+    return VirtualSwarm(
+        count=count, base_port=0, body_names=names, radios=[RADIO] * count, radio_ids=list(range(count))
+    )
 
 
 def test_one_broadcast_takes_off_lands_and_stops_every_crazyflie_of_the_radio_and_counts_its_repeats():
@@ -99,7 +101,7 @@ def test_an_emergency_stop_broadcast_locks_every_crazyflie(packet):
             broadcaster.close()
 
 
-def test_the_broadcast_keep_alive_feeds_every_watchdog_while_the_station_beats_and_stops_when_it_is_quiet():
+def test_the_broadcast_keep_alive_feeds_every_watchdog_once_the_station_beats():
     with _swarm(3) as swarm:
         broadcaster = UdpBroadcaster(RADIO, swarm.broadcast_uris[RADIO])
         commands = RadioCommands({RADIO: [0, 1, 2]}, {RADIO: broadcaster}, CommandRepeat(2, 0.0), keep_alive=True)
@@ -180,3 +182,27 @@ def test_the_commands_key_is_validated(tmp_path):
         parse_with('\n[radio.commands]\nmode = "multicast"\nrepeats = 0\nrepeat = 3\n')
     message = str(error.value)
     assert "radio.commands.mode" in message and "radio.commands.repeats" in message and "did you mean" in message
+
+
+def test_after_a_broadcast_the_link_repeats_unicast_only_once_the_broadcast_had_its_chance():
+    from cfswarm.deploy.radio.base import Telemetry
+    from cfswarm.deploy.radio.cflib_manoeuvre import BROADCAST_QUIET_S, ManoeuvreRepeater, Repeated, land_confirmed
+
+    sent: list[int] = []
+    landing = Telemetry(t_ns=0, connected=True, velocity=(0.0, 0.0, 0.0), supervisor=1 << 4)
+    state = {"telemetry": landing}
+
+    def send() -> None:  # the unicast repeat gets through
+        sent.append(time.monotonic_ns())
+        state["telemetry"] = Telemetry(time.monotonic_ns(), True, velocity=(0.0, 0.0, -0.3), supervisor=1 << 4 | 1 << 8)
+
+    repeater = ManoeuvreRepeater("cf1", lambda: state["telemetry"])
+    started = time.monotonic_ns()
+    repeater.start(Repeated("land", send, land_confirmed, period_s=0.02, window_s=5.0), broadcast=True)
+    deadline = time.monotonic() + 3.0
+    while not (reports := repeater.take_reports()) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    [report] = reports
+    assert len(sent) == 1 and sent[0] - started >= BROADCAST_QUIET_S * 1e9  # nothing unicast before the quiet time
+    assert (report.sends, report.confirmed) == (2, True)  # the broadcast, then one unicast repeat
+    assert repeater.sends == 1  # only the link's own sends
