@@ -160,14 +160,18 @@ def expected_load(cfg: FlightConfig) -> list[RadioLoad]:
         else:
             positions = n * radio_cfg.mocap_rate_hz
         setpoints = n * cfg.mission.setpoint_rate_hz
-        other = n * (KEEP_ALIVE_HZ + PING_HZ)
-        unicast_per_cf = (setpoints + other) / n + (
+        # an armed watchdog's keep-alive: one broadcast per radio, repeated, with [radio.commands] (§11), else per CF
+        keep_alive_broadcast = radio_cfg.commands.mode == "broadcast" and cfg.safety.estop_watchdog
+        unicast_other = n * (PING_HZ + (0.0 if keep_alive_broadcast else KEEP_ALIVE_HZ))
+        broadcast_other = radio_cfg.commands.repeats * KEEP_ALIVE_HZ if keep_alive_broadcast else 0.0
+        other = unicast_other + broadcast_other
+        unicast_per_cf = (setpoints + unicast_other) / n + (
             0.0 if radio_cfg.positions == "broadcast" else radio_cfg.mocap_rate_hz
         )
         downlink_per_cf = radio_cfg.telemetry_hz + STATUS_HZ + PING_HZ
         polls = n * max(0.0, downlink_per_cf - unicast_per_cf)
         unicast = n * unicast_per_cf + polls
-        broadcasts = positions if radio_cfg.positions == "broadcast" else 0.0
+        broadcasts = (positions if radio_cfg.positions == "broadcast" else 0.0) + broadcast_other
         busy = unicast * profile.transaction_s(n > 1) + broadcasts * (profile.packet_s + profile.address_switch_s)
         loads.append(RadioLoad(radio, n, positions, setpoints, other, polls, busy))
     return loads

@@ -206,3 +206,21 @@ def test_after_a_broadcast_the_link_repeats_unicast_only_once_the_broadcast_had_
     assert len(sent) == 1 and sent[0] - started >= BROADCAST_QUIET_S * 1e9  # nothing unicast before the quiet time
     assert (report.sends, report.confirmed) == (2, True)  # the broadcast, then one unicast repeat
     assert repeater.sends == 1  # only the link's own sends
+
+
+def test_the_load_estimate_counts_one_repeated_keep_alive_per_radio_when_it_is_broadcast():
+    import dataclasses
+
+    from cfswarm.deploy.config import CommandsConfig, VehicleConfig, default_dry_run_config_path, load_config
+    from cfswarm.deploy.radio.crazyradio import KEEP_ALIVE_HZ, PING_HZ, expected_load
+
+    cfg = load_config(default_dry_run_config_path())
+    vehicles = tuple(VehicleConfig(f"cf{k}", f"{RADIO}/E7E7E7E7{k:02X}", f"cf{k}") for k in range(1, 18))
+    armed = dataclasses.replace(cfg, vehicles=vehicles, safety=dataclasses.replace(cfg.safety, estop_watchdog=True))
+    [unicast] = expected_load(armed)
+    broadcast_cfg = dataclasses.replace(
+        armed, radio=dataclasses.replace(armed.radio, commands=CommandsConfig(mode="broadcast", repeats=15))
+    )
+    [broadcast] = expected_load(broadcast_cfg)
+    assert unicast.other_per_s == 17 * (KEEP_ALIVE_HZ + PING_HZ)
+    assert broadcast.other_per_s == 17 * PING_HZ + 15 * KEEP_ALIVE_HZ
