@@ -154,6 +154,7 @@ class RunFigures:
     """One run's evaluations: the last one, and the mean of those in the run's last quarter of steps."""
 
     name: str
+    seed: int  # its evaluation episodes are seed 10,000 + seed's: runs of one seed are compared on the same ones
     steps: int
     updates: int
     wall_s: float  # from the run's own rate (steps_per_s counts from its last start: a resumed run reads short)
@@ -165,7 +166,7 @@ class RunFigures:
         return self.updates / self.wall_s
 
     @classmethod
-    def of(cls, name: str, history: History) -> RunFigures:
+    def of(cls, name: str, seed: int, history: History) -> RunFigures:
         evaluated = [row for row in history if not np.isnan(metric(row, "eval_", "r_avg"))]
         if not evaluated:
             raise ValueError(f"{name} has no evaluation yet (metrics.csv has no eval_ figures)")
@@ -173,6 +174,7 @@ class RunFigures:
         late = [row for row in evaluated if row["step"] >= (1 - LATE_FRACTION) * last["step"]]
         return cls(
             name=name,
+            seed=seed,
             steps=int(last["step"]),
             updates=int(last["updates"]),
             wall_s=last["step"] / last["steps_per_s"],
@@ -183,7 +185,8 @@ class RunFigures:
 
 def comparison(arms: dict[str, list[RunFigures]]) -> list[str]:
     """One line per figure: each arm's late mean over its seeds with their range, and whether the arms' ranges
-    are disjoint (every seed of one arm beyond every seed of another), the test of a separation at this budget."""
+    are disjoint (every seed of one arm beyond every seed of another), the test of a separation at this budget.
+    Two arms are also compared seed by seed: each difference is on the same evaluation episodes."""
     lines = []
     for key in FIGURES:
         ranges = {label: [run.late[key] for run in runs] for label, runs in arms.items()}
@@ -192,7 +195,14 @@ def comparison(arms: dict[str, list[RunFigures]]) -> list[str]:
         cells = "; ".join(
             f"{label} {np.mean(values):.3f} [{min(values):.3f}, {max(values):.3f}]" for label, values in ranges.items()
         )
-        lines.append(f"{key:>10}: {cells}: {'separate' if disjoint else 'overlap'}")
+        line = f"{key:>10}: {cells}: {'separate' if disjoint else 'overlap'}"
+        if len(arms) == 2:
+            (first, runs), (second, others) = arms.items()
+            other = {run.seed: run for run in others}
+            paired = [f"{run.late[key] - other[run.seed].late[key]:+.3f}" for run in runs if run.seed in other]
+            if paired:
+                line += f"; {first} minus {second}, seed by seed: {', '.join(paired)}"
+        lines.append(line)
     return lines
 
 

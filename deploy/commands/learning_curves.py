@@ -29,7 +29,7 @@ def run(args) -> int:
         try:
             configs[folder.name] = json.loads((folder / "config.json").read_text())
             histories[folder.name] = load_history(folder)
-            figures[folder.name] = RunFigures.of(folder.name, histories[folder.name])
+            figures[folder.name] = RunFigures.of(folder.name, configs[folder.name]["seed"], histories[folder.name])
         except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as error:
             print(f"cfswarm learning-curves: {folder} is not a training run folder with evaluations ({error})")
             return 2

@@ -195,8 +195,9 @@ def make_policy(cfg: FlightConfig, seed: int):
     from cfswarm.policy.runtime import load_policy  # imports torch: only for an exported policy
 
     # PolicyFileError / PolicyMismatchError name the problem; a residual policy's base controller is tuned to the
-    # flight's sensor noise, as the classical baseline above is (docs/policy.md §5)
-    policy = load_policy(cfg.mission.policy, sensor_sigma_n=cfg.mission.sigma_n)
+    # flight's sensor noise, as the classical baseline above is (docs/policy.md §5); one forward pass per agent, the
+    # bits a distributed agent computes for its own row (docs/distribution.md §8)
+    policy = load_policy(cfg.mission.policy, sensor_sigma_n=cfg.mission.sigma_n, row_by_row=True)
     return policy, policy.environment
 
 

@@ -55,14 +55,14 @@ def test_runs_that_differ_only_in_seed_are_one_arm_named_by_what_the_arms_differ
 
 
 def test_a_runs_figures_are_its_last_evaluation_and_the_mean_of_its_last_quarter():
-    figures = RunFigures.of("run", history(0.3))
+    figures = RunFigures.of("run", 1, history(0.3))
     # evaluations at 1600, 3200, 4800, 6400, 8000 (index 1, 3, ..., 9); the last quarter starts at 6000
     assert figures.final["r_avg"] == pytest.approx(0.309)
     assert figures.late["r_avg"] == pytest.approx((0.307 + 0.309) / 2)
     assert figures.late["collisions"] == pytest.approx(0.01)
     assert figures.wall_s == pytest.approx(80.0) and figures.updates_per_s == pytest.approx(12.5)
     with pytest.raises(ValueError, match="no evaluation"):
-        RunFigures.of("early", history(0.3, steps=800))
+        RunFigures.of("early", 1, history(0.3, steps=800))
 
 
 def test_the_command_plots_the_arms_and_says_whether_their_seeds_separate(tmp_path, capsys):
@@ -79,18 +79,22 @@ def test_the_command_plots_the_arms_and_says_whether_their_seeds_separate(tmp_pa
     assert "encoder = softargmax: 2 run(s)" in printed and "encoder = flatten: 2 run(s)" in printed
     assert "soft2: 6400 steps, 800 updates in 1.1 min (12.50 updates/s)" in printed
     assert (
-        "r_avg: encoder = softargmax 0.417 [0.408, 0.426]; encoder = flatten 0.323 [0.308, 0.338]: separate" in printed
+        "r_avg: encoder = softargmax 0.417 [0.408, 0.426]; encoder = flatten 0.323 [0.308, 0.338]: separate; "
+        "encoder = softargmax minus encoder = flatten, seed by seed: +0.100, +0.088" in printed
     )
     collisions = [line for line in printed.splitlines() if line.strip().startswith("collisions:")]
-    assert collisions[0].endswith(": overlap")  # equal rates do not separate
+    assert ": overlap; " in collisions[0] and collisions[0].endswith("+0.000, +0.000")  # equal rates do not separate
 
 
 def test_arms_whose_seeds_interleave_overlap():
-    soft = [RunFigures.of(f"soft{level}", history(level)) for level in (0.40, 0.42)]
-    flat = [RunFigures.of(f"flat{level}", history(level)) for level in (0.30, 0.41)]
+    soft = [RunFigures.of(f"soft{seed}", seed, history(level)) for seed, level in ((1, 0.40), (2, 0.42))]
+    flat = [RunFigures.of(f"flat{seed}", seed, history(level)) for seed, level in ((2, 0.41), (1, 0.30))]
     lines = comparison({"softargmax": soft, "flatten": flat})
-    assert lines[1] == "     r_avg: softargmax 0.418 [0.408, 0.428]; flatten 0.363 [0.308, 0.418]: overlap"
-    assert comparison({"softargmax": soft, "flatten": flat[:1]})[1].endswith("separate")
+    assert lines[1] == (
+        "     r_avg: softargmax 0.418 [0.408, 0.428]; flatten 0.363 [0.308, 0.418]: overlap; "
+        "softargmax minus flatten, seed by seed: +0.100, +0.010"
+    )
+    assert ": separate; " in comparison({"softargmax": soft, "flatten": flat[1:]})[1]  # without the close seed
 
 
 def test_a_folder_that_is_not_an_evaluated_run_is_refused_by_name(tmp_path, capsys):
