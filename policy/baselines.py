@@ -44,7 +44,7 @@ class HoverPolicy:
         """Stateless."""
 
     def act(self, observation: Observation) -> np.ndarray:
-        return np.zeros(observation.positions.shape)
+        return np.zeros(observation.velocities.shape)
 
 
 class RandomPolicy:
@@ -60,7 +60,9 @@ class RandomPolicy:
             self._rng = np.random.default_rng(seed)
 
     def act(self, observation: Observation) -> np.ndarray:
-        return self._rng.uniform(-1.0, 1.0, observation.positions.shape)
+        """The team's draws, of which the observed rows' (a distributed agent draws what the station draws)."""
+        draws: np.ndarray = self._rng.uniform(-1.0, 1.0, observation.positions.shape)
+        return draws[..., observation.row_indices, :]
 
 
 @dataclass(frozen=True)
@@ -106,21 +108,22 @@ class ClassicalSearchTrackPolicy:
         flown (a goal residual, policy/residual.py); the moved goal is kept in the workspace. None: the plan's own."""
         lead = observation.batch_shape
         n = observation.n_agents
-        mean, std, positions, velocities, neighbours, obstacles = _flatten(observation)
+        mean, std, positions, team, velocities, neighbours, obstacles = _flatten(observation)
+        rows = observation.row_indices
         axis = observation.spec.pixel_centres()
         llr = self.log_likelihood_ratio(mean, std, axis)
-        explore = self._explore_goals(llr, positions, velocities, neighbours, axis)
+        explore = self._explore_goals(llr, team, rows, neighbours, axis)
         p = self.params
         window = (1, 1, p.peak_window, p.peak_window)
         llr_peaks = (llr >= p.detect_llr) & (llr == maximum_filter(llr, size=window))
         mean_peaks = (mean >= p.mean_peak) & (mean == maximum_filter(mean, size=window))
         goals = np.stack(
-            [self._team_goals(axis, *team) for team in zip(llr_peaks, mean_peaks, explore, positions, neighbours)]
-        )  # (T, N, 2)
+            [self._team_goals(axis, *one, rows) for one in zip(llr_peaks, mean_peaks, explore, team, neighbours)]
+        )  # (T, R, 2)
         if goal_offset is not None:
             half = observation.spec.half_size
             goals = np.clip(goals + np.reshape(goal_offset, goals.shape), -half, half)
-        return self.steer(positions, velocities, goals, neighbours, obstacles).reshape(lead + (n, 2))
+        return self.steer(positions, velocities, goals, neighbours, obstacles, team).reshape(lead + (n, 2))
 
     # -- planning ----------------------------------------------------------------------------
     def log_likelihood_ratio(self, mean: np.ndarray, std: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -184,33 +187,36 @@ class ClassicalSearchTrackPolicy:
         explore: np.ndarray,
         positions: np.ndarray,
         neighbours: np.ndarray,
+        rows: np.ndarray,
     ) -> np.ndarray:
-        """Goals (N, 2) of one team; agent i plans on its own maps with itself and its neighbours: the candidate
-        the Hungarian assignment of them all gives it, or its explore goal."""
+        """Goals (R, 2) of one team's observed `rows`; each agent plans on its own maps with itself and its
+        neighbours (`positions` (N, 2) the team's): the candidate the Hungarian assignment of them all gives it, or
+        its explore goal."""
         goals = np.array(explore, dtype=np.float64)
-        for i, candidates in self._candidates(axis, llr_peaks, mean_peaks).items():
-            team = np.concatenate([[i], np.flatnonzero(neighbours[i])])
+        for r, candidates in self._candidates(axis, llr_peaks, mean_peaks).items():
+            team = np.concatenate([[rows[r]], np.flatnonzero(neighbours[r])])
             cost = np.linalg.norm(positions[team][:, None] - candidates[None], axis=-1)
             agent_rows, candidate_cols = linear_sum_assignment(cost)
             mine = candidate_cols[agent_rows == 0]
             if len(mine):
-                goals[i] = candidates[mine[0]]
+                goals[r] = candidates[mine[0]]
         return goals
 
     def _explore_goals(
-        self, llr: np.ndarray, positions: np.ndarray, velocities: np.ndarray, neighbours: np.ndarray, axis: np.ndarray
+        self, llr: np.ndarray, team: np.ndarray, rows: np.ndarray, neighbours: np.ndarray, axis: np.ndarray
     ) -> np.ndarray:
-        """(T, N, 2): where agent i expects the most reward if it stopped there, over the targets that
-        may still be anywhere in its Voronoi cell: argmax_g sum_x P(x) exp(-|x - g| / d) over the
-        cell, with P = exp(LLR) capped (1 where nothing is known, ~0 where ruled out)."""
+        """(T, R, 2) for the observed `rows` of the team at `team` (T, N, 2): where agent i expects the most reward
+        if it stopped there, over the targets that may still be anywhere in its Voronoi cell: argmax_g sum_x P(x)
+        exp(-|x - g| / d) over the cell, with P = exp(LLR) capped (1 where nothing is known, ~0 where ruled out)."""
         p = self.params
         pixel = axis[1] - axis[0]
         possible = np.exp(np.minimum(llr, np.log(p.explore_cap)))
         gx, gy = np.meshgrid(axis, axis)
-        dist = np.hypot(gx - positions[..., 0, None, None], gy - positions[..., 1, None, None])  # (T, N, H, W)
-        pairs = neighbours.shape + dist.shape[-2:]  # (T, N, N, H, W): [t, i, j] is agent j's distance to each pixel
+        team_dist = np.hypot(gx - team[..., 0, None, None], gy - team[..., 1, None, None])  # (T, N, H, W)
+        dist = team_dist[:, rows]  # (T, R, H, W)
+        pairs = neighbours.shape + dist.shape[-2:]  # (T, R, N, H, W): [t, r, j] is agent j's distance to each pixel
         to_others = np.min(
-            np.broadcast_to(dist[:, None], pairs),
+            np.broadcast_to(team_dist[:, None], pairs),
             axis=2,
             initial=np.inf,
             where=np.broadcast_to(neighbours[..., None, None], pairs),
@@ -233,9 +239,11 @@ class ClassicalSearchTrackPolicy:
         goals: np.ndarray,
         neighbours: np.ndarray,
         obstacles: np.ndarray,
+        team: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Actions (T, N, 2) that fly every agent to its goal while keeping the safety margins."""
-        desired = self._desired_velocity(positions, velocities, goals, neighbours, obstacles)
+        """Actions (T, R, 2) that fly every agent to its goal while keeping the safety margins; `team` (T, N, 2) is
+        every agent's position, which `neighbours` (T, R, N) indexes (by default the R agents are the team)."""
+        desired = self._desired_velocity(positions, velocities, goals, neighbours, obstacles, team)
         return action_for(desired, velocities, self.physics)
 
     def _desired_velocity(
@@ -245,14 +253,15 @@ class ClassicalSearchTrackPolicy:
         goals: np.ndarray,
         neighbours: np.ndarray,
         obstacles: np.ndarray,
+        team: np.ndarray | None,
     ) -> np.ndarray:
-        """(T, N, 2) velocities towards the goals, projected to keep the safety margins."""
+        """(T, R, 2) velocities towards the goals, projected to keep the safety margins."""
         p, phys = self.params, self.physics
         offset = goals - positions
         distance = np.linalg.norm(offset, axis=-1, keepdims=True)
         speed = np.minimum(phys.max_speed, p.arrive_gain * distance / phys.dt)
         desired = offset / np.maximum(distance, 1e-9) * speed
-        return keep_margins(desired, positions, neighbours, obstacles, p.shield, phys)
+        return keep_margins(desired, positions, neighbours, obstacles, p.shield, phys, team)
 
 
 def first_maximum(values: np.ndarray, resolution: float = 2.0**-30) -> np.ndarray:
@@ -295,17 +304,20 @@ def _kernel_spectrum(size: int, pixel: float, length: float) -> np.ndarray:
     return spectrum
 
 
-def _flatten(observation: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(..., N, ...) -> (T, N, ...) for the six arrays the controller reads (T teams)."""
-    n = observation.n_agents
+def _flatten(observation: Observation) -> tuple[np.ndarray, ...]:
+    """(..., R, ...) -> (T, R, ...) for the arrays the controller reads (T teams): the rows' maps, their own
+    positions, the team's positions (T, N, 2), the rows' velocities and neighbours (T, R, N), the obstacles."""
+    r, n = observation.n_agents, observation.team_size
     teams = int(np.prod(observation.batch_shape))
     size = observation.gp_mean.shape[-1]
+    team = observation.positions.reshape(teams, n, 2)
     return (
-        observation.gp_mean.reshape(teams, n, size, size),
-        observation.gp_std.reshape(teams, n, size, size),
-        observation.positions.reshape(teams, n, 2),
-        observation.velocities.reshape(teams, n, 2),
-        observation.neighbours.reshape(teams, n, n),
+        observation.gp_mean.reshape(teams, r, size, size),
+        observation.gp_std.reshape(teams, r, size, size),
+        team if observation.rows is None else team[:, observation.row_indices],
+        team,
+        observation.velocities.reshape(teams, r, 2),
+        observation.neighbours.reshape(teams, r, n),
         observation.obstacles.reshape((teams,) + observation.obstacles.shape[-2:]),
     )
 

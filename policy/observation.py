@@ -69,20 +69,33 @@ class ObservationSpec:
 
 @dataclass(frozen=True)
 class Observation:
-    """Observations of N agents, leading batch dims optional: every field has shape (..., N, ...)."""
+    """Observations of R agents of a team of N, leading batch dims optional. The R agents are the team's `rows`:
+    all N in order by default (training, evaluation, the station); a distributed agent observes its own row only
+    (docs/distribution.md §5). A row's fields are (..., R, ...); `positions` are the whole team's (..., N, 2)."""
 
-    images: np.ndarray  # (..., N, 3, H, W) float32
-    velocities: np.ndarray  # (..., N, 2)
-    gp_mean: np.ndarray  # (..., N, H, W), unclipped
-    gp_std: np.ndarray  # (..., N, H, W), unclipped
+    images: np.ndarray  # (..., R, 3, H, W) float32
+    velocities: np.ndarray  # (..., R, 2)
+    gp_mean: np.ndarray  # (..., R, H, W), unclipped
+    gp_std: np.ndarray  # (..., R, H, W), unclipped
     positions: np.ndarray  # (..., N, 2) every agent's own position
-    neighbours: np.ndarray  # (..., N, N) bool: [i, j] = agent i hears agent j (j != i)
+    neighbours: np.ndarray  # (..., R, N) bool: [r, j] = row r's agent hears agent j (j != it)
     obstacles: np.ndarray  # (..., O, 2)
     spec: ObservationSpec
+    rows: tuple[int, ...] | None = None  # the team indices of the R agents; None: all N in order
 
     @property
     def n_agents(self) -> int:
+        """R, the agents observed (N unless `rows` names fewer)."""
+        return int(self.velocities.shape[-2])
+
+    @property
+    def team_size(self) -> int:
         return int(self.positions.shape[-2])
+
+    @property
+    def row_indices(self) -> np.ndarray:
+        """(R,) the observed agents' indices in the team."""
+        return np.arange(self.team_size) if self.rows is None else np.array(self.rows, dtype=np.intp)
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -104,11 +117,17 @@ def soft_discs(centres: np.ndarray, radius: float, spec: ObservationSpec) -> np.
 
 
 def agent_centric_channel(
-    positions: np.ndarray, neighbours: np.ndarray, obstacles: np.ndarray, spec: ObservationSpec
+    positions: np.ndarray,
+    neighbours: np.ndarray,
+    obstacles: np.ndarray,
+    spec: ObservationSpec,
+    rows: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Channel 2 for every agent: self +1, heard neighbours +0.5, obstacles -1, summed and clipped."""
+    """Channel 2 for every agent of `rows` (all by default): self +1, heard neighbours +0.5, obstacles -1, summed
+    and clipped. A row's sum runs over the team's discs whatever the rows, so its bits do not depend on them."""
     agent_discs = soft_discs(positions, spec.agent_radius, spec)  # (..., N, H, W)
-    weights = SELF_VALUE * np.eye(positions.shape[-2]) + NEIGHBOUR_VALUE * neighbours
+    own = np.eye(positions.shape[-2]) if rows is None else np.eye(positions.shape[-2])[rows]
+    weights = SELF_VALUE * own + NEIGHBOUR_VALUE * neighbours
     channel = np.einsum("...ij,...jhw->...ihw", weights, agent_discs)
     if obstacles.shape[-2]:
         obstacle_sum = OBSTACLE_VALUE * soft_discs(obstacles, spec.obstacle_radius, spec).sum(axis=-3)
@@ -125,26 +144,36 @@ def build_observation(
     neighbours: np.ndarray,
     obstacles: np.ndarray,
     spec: ObservationSpec,
+    rows: tuple[int, ...] | None = None,
 ) -> Observation:
     """Assemble the observation from maps and states (the ground station calls this with live data).
 
-    gp_mean, gp_std (..., N, H, W); positions, velocities (..., N, 2); neighbours (..., N, N) bool;
-    obstacles (..., O, 2). In the ground-truth mode pass the true signal field as gp_mean and zeros as
-    gp_std.
+    gp_mean, gp_std (..., R, H, W); velocities (..., R, 2); positions (..., N, 2) the team's; neighbours
+    (..., R, N) bool; obstacles (..., O, 2); `rows` the team indices of the R agents (None: all N). A row comes
+    out with the same bits whatever the other rows (docs/distribution.md §5). In the ground-truth mode pass the
+    true signal field as gp_mean and zeros as gp_std.
     """
     size = spec.image_size
     if gp_mean.shape[-2:] != (size, size) or gp_std.shape != gp_mean.shape:
         raise ValueError(
             f"GP maps of shape {gp_mean.shape} / {gp_std.shape} do not match the {size}x{size} observation grid"
         )
-    if positions.shape != velocities.shape or positions.shape[-1] != 2:
-        raise ValueError(f"positions {positions.shape} and velocities {velocities.shape} must both be (..., N, 2)")
     n = positions.shape[-2]
-    if neighbours.shape[-2:] != (n, n) or gp_mean.shape[-3] != n:
-        raise ValueError(f"neighbour mask {neighbours.shape} or maps {gp_mean.shape} do not fit {n} agents")
-    neighbours = neighbours.astype(bool) & ~np.eye(n, dtype=bool)
+    r = n if rows is None else len(rows)
+    if positions.shape[-1] != 2 or velocities.shape != positions.shape[:-2] + (r, 2):
+        raise ValueError(
+            f"positions {positions.shape} and velocities {velocities.shape} must be (..., N, 2), (..., R, 2)"
+        )
+    if rows is not None and not all(0 <= i < n for i in rows):
+        raise ValueError(f"rows {rows} are not agents of a team of {n}")
+    if neighbours.shape[-2:] != (r, n) or gp_mean.shape[-3] != r:
+        raise ValueError(f"neighbour mask {neighbours.shape} or maps {gp_mean.shape} do not fit {r} of {n} agents")
+    own = np.eye(n, dtype=bool) if rows is None else np.eye(n, dtype=bool)[list(rows)]
+    neighbours = neighbours.astype(bool) & ~own
     images = np.empty(gp_mean.shape[:-2] + (3, size, size), dtype=np.float32)
     images[..., 0, :, :] = np.clip(gp_mean, *MEAN_CLIP)
     images[..., 1, :, :] = np.clip(gp_std, *STD_CLIP)
-    images[..., 2, :, :] = agent_centric_channel(positions, neighbours, obstacles, spec)
-    return Observation(images, velocities, gp_mean, gp_std, positions, neighbours, obstacles, spec)
+    images[..., 2, :, :] = agent_centric_channel(
+        positions, neighbours, obstacles, spec, None if rows is None else np.array(rows, dtype=np.intp)
+    )
+    return Observation(images, velocities, gp_mean, gp_std, positions, neighbours, obstacles, spec, rows)

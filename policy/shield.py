@@ -45,10 +45,12 @@ def keep_margin(
     # the loop stays; an `other` in no agent's reach adds a zero deficit and is skipped.
     # The ufuncs themselves, not np.sum and np.clip (the same ufuncs behind a Python wrapper that cost more than
     # the arithmetic here, 4 x N times a step at N agents): the same bits.
+    # An agent out of reach of `other` keeps its velocity as it is (not + 0 * push, which turns -0.0 into 0.0): an
+    # agent's bits do not depend on which others are in some other agent's reach (docs/distribution.md §5).
     for k in np.flatnonzero(active.any(axis=(0, 1))):
         along = np.add.reduce(desired * normal[:, :, k], axis=-1)
-        deficit = np.where(active[:, :, k], np.maximum(limit[:, :, k] - along, 0.0), 0.0)
-        desired = desired + deficit[..., None] * push[:, :, k]
+        deficit = np.maximum(limit[:, :, k] - along, 0.0)
+        desired = np.where(active[:, :, k, None], desired + deficit[..., None] * push[:, :, k], desired)
     return desired
 
 
@@ -59,10 +61,13 @@ def keep_margins(
     obstacles: np.ndarray,
     params: ShieldParams,
     physics: PhysicsParams,
+    team: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(T, N, 2) velocities projected to keep both margins, then capped at max_speed."""
+    """(T, R, 2) velocities projected to keep both margins, then capped at max_speed. `team` (T, N, 2): every
+    agent's position, which `neighbours` (T, R, N) indexes; by default the R agents are the whole team."""
+    others = positions if team is None else team
     for _ in range(2):  # two passes settle the interplay of several constraints
-        desired = keep_margin(desired, positions, positions, neighbours, params.agent_margin, params, physics.dt)
+        desired = keep_margin(desired, positions, others, neighbours, params.agent_margin, params, physics.dt)
         if obstacles.shape[-2]:
             every = np.ones(positions.shape[:-1] + obstacles.shape[-2:-1], dtype=bool)
             desired = keep_margin(desired, positions, obstacles, every, params.obstacle_margin, params, physics.dt)

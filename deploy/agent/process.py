@@ -16,8 +16,6 @@ import queue
 import threading
 from dataclasses import dataclass
 
-import numpy as np
-
 from cfswarm.consensus.grid import MapGrid
 from cfswarm.consensus.node import GPNode
 from cfswarm.consensus.zenoh_transport import (
@@ -116,22 +114,23 @@ class Agent:
         mean, std = belief_maps(
             self.node.basis, self.node.config, self.grid, self.node.sums.matrix[None], self.node.sums.vector[None], team
         )
-        # the observation of all N rows with this agent's maps in every row: its own row is what the in-process
-        # pipeline builds for it, the others are not used (each row of the policy depends on its own row only)
+        # its own row only: the observation and the policy give a row the bits of the in-process batch's row,
+        # whatever the other rows (docs/distribution.md §8)
         observation = build_observation(
-            np.repeat(mean, self.n, axis=0),
-            np.repeat(std, self.n, axis=0),
+            mean,
+            std,
             readings.positions,
-            broadcast.velocities,
-            graph.adjacency,
+            broadcast.velocities[i : i + 1],
+            graph.adjacency[i : i + 1],
             self.obstacles,
             self.spec,
+            rows=(i,),
         )
-        actions, error = act(self.policy, observation, self.n)
+        actions, error = act(self.policy, observation, 1)
         self.steps += 1
         state = self.node.to_message(broadcast.t_ns).encode()
         return AgentReply(
-            broadcast.step, i, (float(actions[i, 0]), float(actions[i, 1])), state, tuple(rounds), fresh, error
+            broadcast.step, i, (float(actions[0, 0]), float(actions[0, 1])), state, tuple(rounds), fresh, error
         )
 
     def skip(self, broadcast: StepBroadcast) -> AgentReply:

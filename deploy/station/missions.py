@@ -35,18 +35,21 @@ class WaypointPolicy:
         self.next = [0] * len(self.routes)
 
     def act(self, observation: Observation) -> np.ndarray:
-        positions = observation.positions
-        goals = np.empty_like(positions)
-        for i, route in enumerate(self.routes):
+        """The observed agents' actions (a distributed agent observes, and advances, its own route only)."""
+        positions, rows = observation.positions, observation.row_indices
+        goals = np.empty((len(rows), 2))
+        for r, i in enumerate(rows):
+            route = self.routes[i]
             while self.next[i] < len(route) - 1 and np.linalg.norm(positions[i] - route[self.next[i]]) < self.reached:
                 self.next[i] += 1
-            goals[i] = route[self.next[i]]
+            goals[r] = route[self.next[i]]
         return self.controller.steer(
-            positions[None],
+            positions[rows][None],
             observation.velocities[None],
             goals[None],
             observation.neighbours[None],
             observation.obstacles[None],
+            positions[None],
         )[0]
 
 

@@ -119,8 +119,9 @@ def test_every_agents_candidates_at_once_give_the_per_agent_goals_bit_for_bit(st
     goals_found = []
     team_goals = policy._team_goals
 
-    def checked(axis, llr_peaks, mean_peaks, explore, positions, neighbours):
-        goals = team_goals(axis, llr_peaks, mean_peaks, explore, positions, neighbours)
+    def checked(axis, llr_peaks, mean_peaks, explore, positions, neighbours, rows):
+        assert rows.tolist() == list(range(len(positions)))  # the station observes every agent
+        goals = team_goals(axis, llr_peaks, mean_peaks, explore, positions, neighbours, rows)
         reference = reference_team_goals(policy, axis, llr_peaks, mean_peaks, explore, positions, neighbours)
         assert goals.tobytes() == reference.tobytes()
         goals_found.append(int(np.sum(np.any(goals != explore, axis=-1))))
