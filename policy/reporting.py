@@ -101,7 +101,7 @@ PANELS = (
     ("collisions", "collision rate (agent-agent + agent-obstacle)"),
 )
 FIGURES = ("return", "r_avg", "d_final", "collisions")
-LATE_FRACTION = 0.25  # a run's last quarter of steps: the mean of its evaluations there is less noisy than the last
+LATE_FRACTION = 0.25  # the last quarter of a run's evaluated steps: the mean there is less noisy than the last one
 
 
 def metric(row: dict[str, float], prefix: str, key: str) -> float:
@@ -151,7 +151,7 @@ def plot_learning_curves(arms: dict[str, list[History]], path: Path) -> None:
 
 @dataclass(frozen=True)
 class RunFigures:
-    """One run's evaluations: the last one, and the mean of those in the run's last quarter of steps."""
+    """One run's evaluations: the last one, and the mean of those in the last quarter of the steps it evaluated."""
 
     name: str
     seed: int  # its evaluation episodes are seed 10,000 + seed's: runs of one seed are compared on the same ones
@@ -171,7 +171,7 @@ class RunFigures:
         if not evaluated:
             raise ValueError(f"{name} has no evaluation yet (metrics.csv has no eval_ figures)")
         last = history[-1]
-        late = [row for row in evaluated if row["step"] >= (1 - LATE_FRACTION) * last["step"]]
+        late = [row for row in evaluated if row["step"] >= (1 - LATE_FRACTION) * evaluated[-1]["step"]]
         return cls(
             name=name,
             seed=seed,

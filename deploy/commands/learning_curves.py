@@ -44,7 +44,9 @@ def run(args) -> int:
                 f"({run.updates_per_s:.2f} updates/s); last evaluation "
                 + ", ".join(f"{key} {value:.3f}" for key, value in run.final.items())
             )
-    print("mean of the evaluations in each run's last quarter; over an arm's runs: mean [lowest, highest]")
+    print(
+        "mean of each run's evaluations in the last quarter of its evaluated steps; over an arm's runs: mean [lowest, highest]"
+    )
     for line in comparison({arm: [figures[name] for name in names] for arm, names in arms.items()}):
         print(line)
     print(f"wrote {args.out}")

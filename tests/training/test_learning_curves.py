@@ -60,6 +60,8 @@ def test_a_runs_figures_are_its_last_evaluation_and_the_mean_of_its_last_quarter
     assert figures.final["r_avg"] == pytest.approx(0.309)
     assert figures.late["r_avg"] == pytest.approx((0.307 + 0.309) / 2)
     assert figures.late["collisions"] == pytest.approx(0.01)
+    # the quarter is of the evaluated steps: rows logged after the last evaluation do not empty it
+    assert RunFigures.of("stopped", 1, history(0.3, steps=2_400)).late["r_avg"] == pytest.approx(0.301)
     assert figures.wall_s == pytest.approx(80.0) and figures.updates_per_s == pytest.approx(12.5)
     with pytest.raises(ValueError, match="no evaluation"):
         RunFigures.of("early", 1, history(0.3, steps=800))
