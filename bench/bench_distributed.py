@@ -21,7 +21,8 @@ Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mes
        python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
        python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
        python bench/bench_distributed.py --burst 29 7000  (a receiver's, when 29 neighbours' states come at once)
-       python bench/bench_distributed.py --step --agents 10 49   (an agent's maps, observation, policy per step)
+       python bench/bench_distributed.py --step --agents 10 49 [--policy policy/models/maddpg_a3t3o2]
+           (an agent's maps, observation, policy per step: its own row against all N rows, same run)
 """
 
 from __future__ import annotations
@@ -229,11 +230,13 @@ def wait_until_idle(pids: list[int], timeout_s: float) -> float:
 
 
 # -- an agent's step beside its rounds ----------------------------------------------------------------------------
-def agent_step_ms(n: int, calls: int = 10) -> dict[str, float]:
-    """Thread CPU in ms of what an agent of the n-vehicle flight (bench_scale's scaled mission, its classical
-    policy) does each step beside its rounds, as deploy/agent/process.py does it: its own maps, the observation of
-    all n rows (its maps in every row), the policy on all n rows (so that its row is the bits the in-process
-    pipeline computes, docs/distribution.md §5); only its own row is used."""
+def agent_step_ms(n: int, policy_path: str | None = None, calls: int = 10) -> dict[str, float]:
+    """CPU in ms of what an agent of the n-vehicle flight (bench_scale's scaled mission; its classical
+    policy, or the exported `policy_path` as a flight loads it, row by row) does each step beside its rounds: its
+    own maps, then its observation and its policy on its own row (deploy/agent/process.py, docs/distribution.md
+    §8), against the observation and the policy of all n rows with its maps in every row (what an agent did
+    before, so that its row had the in-process batch's bits), in the same run. `rows_equal` checks that its row is
+    the same bits either way, for every agent."""
     root = Path(__file__).resolve().parents[1]
     sys.path[:0] = [str(root / "bench"), str(root)]
     from bench_scale import scale_config
@@ -245,28 +248,74 @@ def agent_step_ms(n: int, calls: int = 10) -> dict[str, float]:
     from cfswarm.policy.observation import build_observation
 
     cfg = scale_config(n, -(-n // 17), "broadcast", 4.0, "crazyradio-pa")
+    if policy_path is not None:
+        cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, policy=policy_path))
     policy, environment = make_policy(cfg, 0)
     policy.reset(0)
     spec, gp = environment.observation_spec, flight_gp(cfg, environment)
     grid, basis, obstacles = MapGrid(spec.image_size, spec.image_size), gp.basis(), policy_obstacles(cfg)
-    positions, velocities = np.random.default_rng(0).uniform(-0.9, 0.9, (n, 2)), np.zeros((n, 2))
+    rng = np.random.default_rng(0)
+    positions, velocities = rng.uniform(-0.9, 0.9, (n, 2)), rng.normal(0.0, 0.2, (n, 2))
     adjacency = build_graph(positions, np.ones(n, dtype=bool), gp).adjacency
-    matrix, vector = 3.0 * np.eye(basis.dim)[None], np.zeros((1, basis.dim))
+    matrix, vector = 3.0 * np.eye(basis.dim)[None], rng.normal(0.0, 1.0, (1, basis.dim))
 
     def timed(function):
         function()
-        started = time.thread_time()
+        started = time.process_time()  # every thread's: torch runs a forward pass on its own threads too
         for _ in range(calls):
             result = function()
-        return result, (time.thread_time() - started) / calls * 1e3
+        return result, (time.process_time() - started) / calls * 1e3
 
     (mean, std), maps_ms = timed(lambda: belief_maps(basis, gp.gp_config(), grid, matrix, vector, n))
-    rows = (np.repeat(mean, n, axis=0), np.repeat(std, n, axis=0))
+    every = (np.repeat(mean, n, axis=0), np.repeat(std, n, axis=0))
     observation, observation_ms = timed(
-        lambda: build_observation(*rows, positions, velocities, adjacency, obstacles, spec)
+        lambda: build_observation(*every, positions, velocities, adjacency, obstacles, spec)
     )
-    _, act_ms = timed(lambda: act(policy, observation, n))
-    return {"maps": maps_ms, "observation": observation_ms, "act": act_ms}
+    actions, act_ms = timed(lambda: act(policy, observation, n)[0])
+
+    def own(i: int):
+        return build_observation(
+            mean, std, positions, velocities[i : i + 1], adjacency[i : i + 1], obstacles, spec, rows=(i,)
+        )
+
+    mine, own_observation_ms = timed(lambda: own(n // 2))
+    _, own_act_ms = timed(lambda: act(policy, mine, 1)[0])
+    rows_equal = sum(act(policy, own(i), 1)[0].tobytes() == actions[i : i + 1].tobytes() for i in range(n))
+    batched_ms = None
+    if getattr(policy, "row_by_row", False):  # an exported actor: also its forward pass over the batch at once
+        policy.row_by_row = False
+        batched_ms = timed(lambda: act(policy, observation, n)[0])[1]
+    return {
+        "act_batched": batched_ms,
+        "maps": maps_ms,
+        "observation": observation_ms,
+        "act": act_ms,
+        "own_observation": own_observation_ms,
+        "own_act": own_act_ms,
+        "rows_equal": rows_equal,
+    }
+
+
+def batch_rounding(path: str, n: int) -> dict[str, object]:
+    """For an exported actor on each backend: how many of n random rows come out of one batched forward pass with
+    other bits than from a forward pass of that row alone, and by how much at most (docs/distribution.md §8)."""
+    from cfswarm.policy.runtime import BACKENDS, load_policy
+
+    rng = np.random.default_rng(0)
+    found: dict[str, object] = {}
+    for backend in BACKENDS:
+        try:
+            run = load_policy(path, backend=backend)._run
+        except Exception as error:  # noqa: BLE001 - a backend that is not installed is reported, not measured
+            found[backend] = f"not measured ({error})"
+            continue
+        images = rng.uniform(-1.0, 1.5, (n, 3, 32, 32)).astype(np.float32)
+        velocities = rng.uniform(-1.0, 1.0, (n, 2)).astype(np.float32)
+        batched = np.asarray(run(images, velocities))
+        alone = np.concatenate([np.asarray(run(images[i : i + 1], velocities[i : i + 1])) for i in range(n)])
+        differ = int(np.sum(np.any(alone != batched, axis=-1)))
+        found[backend] = f"{differ} of {n} rows differ alone, by up to {np.abs(alone - batched).max():.1e}"
+    return found
 
 
 # -- Zenoh's own cost per message --------------------------------------------------------------------------------
@@ -583,6 +632,7 @@ def main() -> None:
     parser.add_argument("--flight", type=int, metavar="N", help="a distributed dry-run flight of N vehicles instead")
     parser.add_argument("--mission-s", type=float, default=4.0, help="with --flight: the mission's length")
     parser.add_argument("--step", action="store_true", help="an agent's step beside its rounds, at each --agents N")
+    parser.add_argument("--policy", help="with --step: an exported policy instead of the classical controller")
     parser.add_argument(
         "--burst", type=int, nargs=2, metavar=("PUBLISHERS", "BYTES"), help="a receiver's cost per message in bursts"
     )
@@ -594,12 +644,21 @@ def main() -> None:
     )
     args = parser.parse_args()
     if args.step:
+        print(f"uptime: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min load)")
         for n in args.agents:
-            ms = agent_step_ms(n)
+            ms = agent_step_ms(n, args.policy)
+            every, own = ms["observation"] + ms["act"], ms["own_observation"] + ms["own_act"]
             print(
-                f"agent step N={n}: maps {ms['maps']:.2f} ms, observation of {n} rows {ms['observation']:.2f} ms, "
-                f"policy on {n} rows {ms['act']:.2f} ms CPU"
+                f"agent step N={n}: maps {ms['maps']:.2f} ms; all {n} rows: observation {ms['observation']:.2f} ms, "
+                f"policy {ms['act']:.2f} ms; own row: observation {ms['own_observation']:.2f} ms, policy "
+                f"{ms['own_act']:.2f} ms; {every / own:.1f}x less CPU; own row bit-identical for "
+                f"{ms['rows_equal']}/{n} agents"
             )
+            if ms["act_batched"] is not None:
+                print(
+                    f"  the policy's {n} rows row by row (as a flight runs it) {ms['act']:.2f} ms, in one batch "
+                    f"{ms['act_batched']:.2f} ms; batch against one row at a time: {batch_rounding(args.policy, n)}"
+                )
         return
     if args.floor:
         floor(*args.floor)

@@ -84,9 +84,9 @@ def spec_mismatches(policy: ObservationSpec, running: ObservationSpec) -> list[s
 class ExportedPolicy:
     """An exported actor behind the Policy interface, on TorchScript (default) or onnxruntime. A residual
     actor's base controller is tuned to `sensor_sigma_n` (default: the sigma_n it was trained with).
-    `row_by_row`: one forward pass per agent, as a flight runs it, so that each agent's action has the bits a
-    distributed agent computes for its own row alone (TorchScript rounds a batch of one differently from a
-    larger batch: docs/distribution.md §8); training and evaluation run the batch."""
+    `row_by_row`: one forward pass per agent, as a distributed flight runs it, so that each agent's action has the
+    bits an agent computes for its own row alone (TorchScript rounds a batch of one differently from a larger
+    batch: docs/distribution.md §8); training, evaluation and in-process flights run the batch."""
 
     def __init__(
         self,

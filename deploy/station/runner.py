@@ -195,9 +195,12 @@ def make_policy(cfg: FlightConfig, seed: int):
     from cfswarm.policy.runtime import load_policy  # imports torch: only for an exported policy
 
     # PolicyFileError / PolicyMismatchError name the problem; a residual policy's base controller is tuned to the
-    # flight's sensor noise, as the classical baseline above is (docs/policy.md §5); one forward pass per agent, the
-    # bits a distributed agent computes for its own row (docs/distribution.md §8)
-    policy = load_policy(cfg.mission.policy, sensor_sigma_n=cfg.mission.sigma_n, row_by_row=True)
+    # flight's sensor noise, as the classical baseline above is (docs/policy.md §5). A distributed flight's actor runs
+    # one agent at a time, in its agents and in its replay: the bits an agent computes for its own row alone
+    # (docs/distribution.md §8)
+    policy = load_policy(
+        cfg.mission.policy, sensor_sigma_n=cfg.mission.sigma_n, row_by_row=cfg.distribution.mode == "zenoh"
+    )
     return policy, policy.environment
 
 

@@ -130,3 +130,19 @@ def test_an_exported_actor_flown_row_by_row_gives_each_row_its_bits_alone(stem):
     assert actions.shape == (n, 2) and np.all(np.isfinite(actions))
     for rows in [(0,), (4,), (n - 1,), (1, 5, 8)]:
         assert policy.act(observe(inputs, rows)).tobytes() == actions[list(rows)].tobytes(), rows
+
+
+def test_a_distributed_flight_and_its_replay_run_the_actor_row_by_row_an_in_process_one_the_batch(tmp_path):
+    """make_policy reads the mode from the flight's config, which the log records: a distributed flight's replay
+    runs the actor row by row as its agents did, an in-process flight keeps the batch it flew with."""
+    pytest.importorskip("torch")
+    from cfswarm.deploy.config import default_dry_run_config_path, loads_config
+    from cfswarm.deploy.station.runner import make_policy
+
+    text = (
+        default_dry_run_config_path().read_text().replace('policy = "classical"', f'policy = "{MODELS}/maddpg_a3t3o2"')
+    )
+    assert f"{MODELS}/maddpg_a3t3o2" in text
+    distributed = text + '\n[distribution]\nmode = "zenoh"\nkey_file = "flight.key"\n'
+    assert make_policy(loads_config(distributed, base_dir=tmp_path), 0)[0].row_by_row
+    assert not make_policy(loads_config(text, base_dir=tmp_path), 0)[0].row_by_row
