@@ -413,7 +413,12 @@ def open_radio_commands(
     shared = shared or {}
     missing = [radio for radio in groups if radio not in shared]
     workers = {radio: link.worker for radio in missing if isinstance(link := links[groups[radio][0]], WorkerLink)}
-    opened = open_broadcasters(cfg, missing, workers)
+    try:
+        opened = open_broadcasters(cfg, missing, workers)
+    except LinkError as error:
+        raise LinkError(
+            f'[radio.commands] mode = "broadcast": {error}; or set [radio.commands] mode = "unicast"'
+        ) from None
     return RadioCommands(
         groups,
         {**{radio: shared[radio] for radio in groups if radio in shared}, **opened},

@@ -224,3 +224,20 @@ def test_the_load_estimate_counts_one_repeated_keep_alive_per_radio_when_it_is_b
     [broadcast] = expected_load(broadcast_cfg)
     assert unicast.other_per_s == 17 * (KEEP_ALIVE_HZ + PING_HZ)
     assert broadcast.other_per_s == 17 * PING_HZ + 15 * KEEP_ALIVE_HZ
+
+
+def test_a_radio_that_cannot_broadcast_commands_names_the_dongle_and_the_fix():
+    import dataclasses
+
+    from cfswarm.deploy.config import CommandsConfig, VehicleConfig, default_dry_run_config_path, load_config
+    from cfswarm.deploy.radio.broadcast import open_radio_commands
+
+    cfg = load_config(default_dry_run_config_path())
+    vehicles = tuple(VehicleConfig(f"cf{k}", f"{RADIO}/E7E7E7E7{k:02X}", f"cf{k}") for k in range(1, 3))
+    cfg = dataclasses.replace(
+        cfg, vehicles=vehicles, radio=dataclasses.replace(cfg.radio, commands=CommandsConfig(mode="broadcast"))
+    )
+    with pytest.raises(LinkError, match=r"radio://0/80/2M.*Crazyradio 0.*\[radio.commands\] mode = \"unicast\""):
+        open_radio_commands(cfg, [object(), object()])  # no Crazyradio on this machine
+    unicast = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, commands=CommandsConfig()))
+    assert open_radio_commands(unicast, [object(), object()]) is None
