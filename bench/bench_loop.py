@@ -45,7 +45,7 @@ def swarm_config(agents: int, mission_s: float):
         cfg.mission,
         duration_s=mission_s,
         takeoff_duration_s=1.0,
-        land_duration_s=1.0,
+        land_duration_s=2.5,  # the shipped configs' gentle landing (docs/lab-path.md §6.1, §6.2)
         targets=tuple(
             dataclasses.replace(t, position_m=tuple(scale * v for v in t.position_m)) for t in cfg.mission.targets
         ),

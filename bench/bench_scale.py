@@ -62,7 +62,7 @@ def scale_config(agents: int, radios: int, positions: str, mission_s: float, don
         cfg.mission,
         duration_s=mission_s,
         takeoff_duration_s=2.5,
-        land_duration_s=1.0,  # warned (docs/lab-path.md §6.1); 2.5 s left vehicles at the floor reporting flying under load
+        land_duration_s=2.5,  # the shipped configs' gentle landing (docs/lab-path.md §6.1, §6.2)
         d_comm_m=scale * cfg.mission.d_comm_m,
         targets=tuple(
             dataclasses.replace(t, position_m=tuple(scale * v for v in t.position_m)) for t in cfg.mission.targets

@@ -692,8 +692,12 @@ class VirtualCrazyflie:
         sup, arb, i = self.supervisor, self.commander, self.index
         arb.expire(now, SETPOINT_LEVEL_OUT_S)
         # The planner runs every tick; its setpoint wins only while nothing of higher priority streams. An idle
-        # planner offers nothing (F crtp_commander_high_level.c), so an old stream still levels out, then stops.
-        if self.high_level.active:
+        # planner offers the null setpoint (motors off, F crtp_commander_high_level.c), taken only while the
+        # high-level commander holds the priority: after a landing or a high-level stop it keeps the commander
+        # watchdog fed, so a plan that ends in the air drops the vehicle rather than locking it 2 s later, while
+        # an old stream (whose priority has lapsed, see SetpointArbiter.expire) still levels out, then stops
+        # (docs/lab-path.md §6.2).
+        if self.high_level.active or arb.priority == PRIORITY_HIGHLEVEL:
             arb.offer(self.high_level.setpoint(now), PRIORITY_HIGHLEVEL, now)
         stage = sup.watchdog_stage(arb.age(now)) if sup.flying else WatchdogStage.OK
         if stage == WatchdogStage.SHUTDOWN:

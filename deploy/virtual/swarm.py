@@ -31,6 +31,9 @@ logger = logging.getLogger(__name__)
 
 MAX_CATCH_UP_STEPS = 5
 CATCH_UP_BUDGET_S = 0.002
+# Physics behind the clock by more than this (a stall, not a busy turn) gives the lost time up: the world resumes
+# from now. A shorter lag is caught up over the next turns, so a loaded machine delays the world, never slows it.
+MAX_PHYSICS_LAG_S = 0.25
 # Timers due within this much of a turn are served in that turn (epoll waits in whole milliseconds anyway).
 TIMER_SLACK_S = 0.001
 GRID_SPACING_M = 0.5
@@ -263,14 +266,19 @@ class VirtualSwarm:
                 if radio.next_due() <= now:
                     self._guarded(radio.service, now)
             if now >= next_step:
-                # Catch up a few cheap steps at once, but go back to the sockets after a slow one:
-                # a request waits at most one physics step, however far behind physics is.
-                steps = 0
-                while now >= next_step and steps < MAX_CATCH_UP_STEPS and clock() - now < CATCH_UP_BUDGET_S:
+                # Catch up a few cheap steps at once, but go back to the sockets after a slow one: a request
+                # waits at most a few physics steps, however far behind physics is. The budget starts with the
+                # steps and the first one always runs, and the time still owed is kept for the next turns: a
+                # busy loop (49 vehicles' datagrams on a loaded machine) that skipped or dropped steps ran the
+                # world in slow motion while the station's clock ran on (docs/lab-path.md §6.2).
+                started, steps = clock(), 0
+                while now >= next_step and steps < MAX_CATCH_UP_STEPS:
                     self._guarded(self._step, next_step)
                     next_step += self._dt
                     steps += 1
-                if now - next_step > MAX_CATCH_UP_STEPS * self._dt:
+                    if clock() - started >= CATCH_UP_BUDGET_S:
+                        break
+                if now - next_step > MAX_PHYSICS_LAG_S:
                     self.physics_overruns += 1
                     next_step = now
 
