@@ -13,10 +13,14 @@ client, unmodified cflib links, the station, the recorder on. Per row:
 - CPU per process: the station process (station, cflib, virtual lab in one), the NatNet emulator and, with
   `--workers per-radio`, the radio workers together (docs/radio-model.md §9).
 
+`--collector frozen as-before` flies each row twice in the same run: as the station flies (its set-up frozen out of
+the garbage collector for the loop, and the lab process's likewise) and as before that (the first tick unfreezes
+the station's, the lab process freezes nothing): the pose-age tail of a full collection (docs/radio-model.md §12).
+
 The machine is shared: note `uptime` beside the figures. Usage:
   python bench/bench_scale.py [--rows 3x1 10x1 30x2 49x3] [--positions broadcast unicast] [--mission-s 4]
                               [--dongle crazyradio-pa] [--orientation] [--lab-process]
-                              [--workers in-process per-radio]
+                              [--workers in-process per-radio] [--collector frozen as-before]
 (The rows build their configurations in code; a config file holds at most 64 vehicles, docs/limits.md §1.)
 """
 
@@ -24,6 +28,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import gc
 import os
 import tempfile
 import threading
@@ -181,6 +187,8 @@ def _serve_swarm(spec: dict, truth_block: str, frame_ns, conn) -> None:
         radio_profile=spec["profile"],
         radio_ids=spec["ids"],
     ).start()
+    if spec["freeze"]:  # as the station freezes its own (docs/radio-model.md §12): no full collection stops the swarm
+        gc.freeze()
     ages = PoseAges(swarm.crazyflies, frame_ns)
     conn.send((swarm.uris, swarm.broadcast_uris))
     try:
@@ -203,9 +211,10 @@ class ProcessLab:
     `pose_ages`: time each pose applied against the newest forwarded frame (wraps forward_frame while open; the
     swarm test flies without it). The queries may come from the station's threads: one at a time on the pipe."""
 
-    def __init__(self, cfg, pose_ages: bool = True):
+    def __init__(self, cfg, pose_ages: bool = True, freeze: bool = True):
         self.source_cfg = cfg
         self._pose_ages = pose_ages
+        self._freeze = freeze
         self._pipe_lock = threading.Lock()
 
     def __enter__(self) -> "ProcessLab":
@@ -230,6 +239,7 @@ class ProcessLab:
             "radios": [radio_of(v) for v in vehicles],
             "ids": [address_byte(v) for v in vehicles],
             "profile": profile_for(cfg.radio),
+            "freeze": self._freeze,
         }
         self._process = context.Process(
             target=_serve_swarm, args=(spec, self._board.block_name, self._frame_ns, child), daemon=True
@@ -277,6 +287,31 @@ class ProcessLab:
         self._board.close()
 
 
+class CollectorPauses:
+    """The station process's full (generation 2) garbage collections while open: (start, seconds) on the monotonic
+    clock, from gc.callbacks. Each stops every thread of the process, the mocap pipe's reader included."""
+
+    def __init__(self):
+        self.full: list[tuple[float, float]] = []
+        self._started = 0.0
+
+    def __enter__(self) -> "CollectorPauses":
+        gc.callbacks.append(self._note)
+        return self
+
+    def _note(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._started = time.monotonic()
+        elif info["generation"] == 2:
+            self.full.append((self._started, time.monotonic() - self._started))
+
+    def within(self, start: float, end: float) -> list[float]:
+        return [seconds for began, seconds in self.full if start <= began <= end]
+
+    def __exit__(self, *exc) -> None:
+        gc.callbacks.remove(self._note)
+
+
 def _thread_group(name: str) -> str:
     """Threads by kind: 'Thread-12 (_run)' -> '(_run)', 'UdpReceiveThread' stays."""
     head, _, target = name.partition(" ")
@@ -303,17 +338,21 @@ def _cpu_s(pid: int | None = None) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab) -> dict:
+def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen: bool = True) -> dict:
+    """One flight of `cfg` on `lab_type(cfg)`; `frozen` False: the station's loop runs with its set-up back in the
+    garbage collector's reach, as before the flight froze it (the lab's part is lab_type's: ProcessLab's freeze)."""
     tick_ms, plan_ms, mission, mission_ages = [], [], {}, []
     worker_pids: list[int] = []  # [radio] workers = "per-radio": the radio workers' processes
 
     def workers_cpu() -> float:
         return sum(_cpu_s(pid) for pid in worker_pids)
 
-    with lab_type(cfg) as lab:
+    with lab_type(cfg) as lab, CollectorPauses() as pauses:
 
         def measure(output) -> None:
             done_ns = time.monotonic_ns()
+            if not frozen and gc.get_freeze_count():  # the first tick: undo what fly() froze
+                gc.unfreeze()
             if any(s.kind is SetpointKind.VELOCITY for s in output.setpoints):
                 tick_ms.append((done_ns - output.t_ns) / 1e6)
                 if "start" not in mission:  # the mission's streaming: from here the rates count
@@ -417,6 +456,7 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab) -> dict
         "landed": sum(m == "landed" for m in summary.final_modes.values()),
         "agents": len(cfg.vehicles),
         "threads": dict(sorted(by_thread.items(), key=lambda kv: -kv[1])[:6]),
+        "full_collections_ms": [1e3 * seconds for seconds in pauses.within(mission["start"], mission["end"])],
     }
 
 
@@ -440,6 +480,14 @@ def main() -> None:
         help="extpose with the quaternion (2 per packed broadcast) instead of extpos (4 per packet)",
     )
     parser.add_argument(
+        "--collector",
+        nargs="+",
+        default=["frozen"],
+        choices=("frozen", "as-before"),
+        help="frozen: the station (and --lab-process's swarm) fly with their set-up frozen out of the garbage "
+        "collector, as the station does; as-before: neither is (a full collection can stop them mid-flight)",
+    )
+    parser.add_argument(
         "--workers",
         nargs="+",
         default=[RadioConfig.workers],
@@ -453,28 +501,34 @@ def main() -> None:
         f"virtual swarm {'in its own process' if args.lab_process else 'in the station process'}"
     )
     print(
-        f"{'CFs':>4} {'radios':>6} {'positions':>9} {'workers':>10} | {'radio pkt/s mean/worst':>22} {'of':>5} {'busy':>5} "
-        f"{'dropped':>7} {'late':>6} | {'pose age p50/p99 ms':>19} {'min Hz':>6} | {'steps':>6} "
+        f"{'CFs':>4} {'radios':>6} {'positions':>9} {'workers':>10} {'collector':>9} | "
+        f"{'radio pkt/s mean/worst':>22} {'of':>5} {'busy':>5} {'dropped':>7} {'late':>6} | "
+        f"{'pose age p50/p99 ms':>19} {'min Hz':>6} | {'steps':>6} "
         f"{'step p50/p99 ms':>15} | {'tick p50/p99 ms':>15} | {'CPU station/emu/workers':>23} | landed"
     )
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
-        for row in args.rows:
+        for index, row in enumerate(args.rows):  # a row may come twice: each flight its own log
             agents, radios = (int(v) for v in row.split("x"))
-            for positions, workers in ((p, w) for p in args.positions for w in args.workers):
+            for positions, workers, collector in (
+                (p, w, c) for p in args.positions for w in args.workers for c in args.collector
+            ):
                 cfg = scale_config(agents, radios, positions, args.mission_s, args.dongle, args.orientation)
                 cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, workers=workers))
+                frozen = collector == "frozen"
                 r = fly_row(
                     cfg,
-                    folder / f"scale_{row}_{positions}_{workers}.mcap",
+                    folder / f"scale_{index}_{row}_{positions}_{workers}_{collector}.mcap",
                     folder / "toc",
-                    ProcessLab if args.lab_process else InProcessLab,
+                    functools.partial(ProcessLab, freeze=frozen) if args.lab_process else InProcessLab,
+                    frozen,
                 )
+                label = f"{agents:>4} {radios:>6} {positions:>9} {workers:>10} {collector:>9}"
                 if "failed" in r:
-                    print(f"{agents:>4} {radios:>6} {positions:>9} {workers:>10} | {r['failed']}", flush=True)
+                    print(f"{label} | {r['failed']}", flush=True)
                     continue
                 print(
-                    f"{agents:>4} {radios:>6} {positions:>9} {workers:>10} | {r['radio_mean']:10.0f} / {r['radio_worst']:9.0f} "
+                    f"{label} | {r['radio_mean']:10.0f} / {r['radio_worst']:9.0f} "
                     f"{r['budget']:5.0f} {r['busy']:5.0%} {r['dropped']:7d} {r['late']:6d} | "
                     f"{r['age_p50']:8.1f} / {r['age_p99']:8.1f} {r['rate_min']:6.0f} | {r['steps']:>6} "
                     f"{r['plan_p50']:6.0f} / {r['plan_p99']:6.0f} | {r['tick_p50']:6.1f} / {r['tick_p99']:6.1f} | "
@@ -484,7 +538,9 @@ def main() -> None:
                 )
                 print(
                     "       CPU by thread kind: "
-                    + ", ".join(f"{name} {share:.0%}" for name, share in r["threads"].items()),
+                    + ", ".join(f"{name} {share:.0%}" for name, share in r["threads"].items())
+                    + "; station's full collections in the mission: "
+                    + (", ".join(f"{ms:.0f} ms" for ms in r["full_collections_ms"]) or "none"),
                     flush=True,
                 )
 

@@ -3,6 +3,7 @@ Crazyflies stop within about a second, its log is recovered and replays), damage
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import logging
@@ -49,8 +50,13 @@ def digest(path) -> str:
 @pytest.fixture(scope="module")
 def flight_log(tmp_path_factory, toc_cache):
     path = tmp_path_factory.mktemp("flight") / "flight.mcap"
-    summary, _ = fly_virtual(short_config(2.0), toc_cache, path)
+    frozen = []  # per tick: the objects the flight froze out of the garbage collector (docs/radio-model.md §12)
+    summary, _ = fly_virtual(
+        short_config(2.0), toc_cache, path, on_tick=lambda _lab, _output: frozen.append(gc.get_freeze_count())
+    )
     assert summary.ok, summary.events
+    assert frozen and min(frozen) > 0, "every tick runs with the set-up frozen out of the collector"
+    assert gc.get_freeze_count() == 0, "and the flight gives them back to it when it ends"
     return path
 
 

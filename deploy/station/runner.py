@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime
+import gc
 import hashlib
 import inspect
 import json
@@ -700,6 +701,12 @@ def fly(
         # loop thread from waiting the default 5 ms each time it needs the GIL back.
         stack.callback(sys.setswitchinterval, sys.getswitchinterval())
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        # A full collection of the cyclic garbage collector walks every object the set-up made (torch, cflib, the
+        # policy) and stops every thread of the station, the mocap pipe's reader with it, for 100-250 ms (under
+        # load): the pose-age tail of the 49-vehicle benchmark (docs/radio-model.md §12). The set-up's objects are
+        # frozen out of it for the flight (instant: no collection); what the loop allocates is still collected.
+        gc.freeze()
+        stack.callback(gc.unfreeze)
         outcome = summary.outcome = FlightOutcome.for_names(station.names)
 
         monitor = RadioMonitor(radio_stats) if radio_stats is not None else None
