@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from cfswarm.deploy.config import default_dry_run_config_path, load_config
+from cfswarm.deploy.config import CommandsConfig, default_dry_run_config_path, load_config
 from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.radio.radio_worker import RadioWorker, dongle_of
 from cfswarm.deploy.recording.reader import FlightLog
@@ -45,7 +45,13 @@ def test_a_dongle_is_one_worker_whatever_its_channels():
 
 
 def test_a_dry_run_with_per_radio_workers_lands_everyone_and_replays_bit_exact(tmp_path, toc_cache):
+    # with the takeoff, the landing and the armed watchdog's keep-alive broadcast per radio (docs/radio-model.md §11)
     cfg = two_radio_config()
+    cfg = dataclasses.replace(
+        cfg,
+        radio=dataclasses.replace(cfg.radio, commands=CommandsConfig(mode="broadcast")),
+        safety=dataclasses.replace(cfg.safety, estop_watchdog=True),
+    )
     path = tmp_path / "workers.mcap"
     with VirtualLab(cfg) as lab:
         assert len(lab.swarm.radios) == RADIOS
@@ -59,11 +65,13 @@ def test_a_dry_run_with_per_radio_workers_lands_everyone_and_replays_bit_exact(t
                 assert all(w.process.pid != os.getpid() and w.process.is_alive() for w in workers)
                 summary = fly(lab.cfg, swarm, source, "test", path, show_view=False, radio_stats=lab.swarm.radio_stats)
                 flying = [cf.is_flying for cf in lab.swarm.crazyflies]
+                commands = [s["command_broadcasts"] for s in lab.swarm.radio_stats()]
             assert not any(w.process.is_alive() for w in workers)  # closed with the swarm, reaped by its close
         finally:
             source.close()
     assert summary.ok, [str(e) for e in summary.events][-20:]
     assert flying == [False] * len(cfg.vehicles)
+    assert all(count >= 2 * 2 * 15 for count in commands), commands  # a takeoff and a landing, 15 times each
     with FlightLog.open(path) as log:
         assert sum(1 for _ in log.messages(["/radio/stats"])) > 0
         forwarded = [m.data.message for m in log.messages(["/events"]) if m.data.name == "poses"]
