@@ -248,8 +248,11 @@ def agent_step_ms(n: int, policy_path: str | None = None, calls: int = 10) -> di
     from cfswarm.policy.observation import build_observation
 
     cfg = scale_config(n, -(-n // 17), "broadcast", 4.0, "crazyradio-pa")
-    if policy_path is not None:
-        cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, policy=policy_path))
+    if policy_path is not None:  # loaded as a distributed flight loads it: its actor row by row (§8)
+        distribution = dataclasses.replace(cfg.distribution, mode="zenoh")
+        cfg = dataclasses.replace(
+            cfg, mission=dataclasses.replace(cfg.mission, policy=policy_path), distribution=distribution
+        )
     policy, environment = make_policy(cfg, 0)
     policy.reset(0)
     spec, gp = environment.observation_spec, flight_gp(cfg, environment)

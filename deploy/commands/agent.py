@@ -71,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
     except (DistributionError, ValueError) as error:
         print(f"cfswarm agent: {error}", file=sys.stderr)
         return 2
+    if "torch" in sys.modules:  # an exported actor: its own row's forward pass, on one thread (docs/distribution.md §8)
+        import torch
+
+        torch.set_num_threads(1)
     logging.basicConfig(level=logging.WARNING, format=f"{args.name}: %(levelname)s %(message)s")
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
