@@ -1,7 +1,8 @@
 """What all-vehicle commands cost a radio: unicast against broadcast (docs/radio-model.md §11).
 
 N virtual Crazyflies on K shared virtual radios (Crazyradio 2.0 inline budgets), each flown by a real cflib link in
-this process (10 Hz pose telemetry, so the links can confirm their manoeuvres); the station's own SetpointStreamer
+its radio's worker process (10 Hz pose telemetry, so the links can confirm their manoeuvres; the mocap's positions
+as packed broadcasts at 50 Hz); the station's own SetpointStreamer
 sends the commands, once per link (unicast) and once with `[radio.commands] mode = "broadcast"` (RadioCommands, the
 given repeats and interval), in the same run on the same swarm:
 
@@ -27,9 +28,9 @@ import threading
 import time
 from pathlib import Path
 
-from cfswarm.deploy.config import RadioConfig
+from cfswarm.deploy.config import RadioConfig, VehicleConfig
 from cfswarm.deploy.radio.broadcast import CommandRepeat, RadioCommands, UdpBroadcaster, encode_positions
-from cfswarm.deploy.radio.cflib_link import CflibLinkConfig, CflibSwarm, init_cflib_drivers
+from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.radio.crazyradio import profile_for
 from cfswarm.deploy.station.streaming import Setpoint, SetpointKind, SetpointStreamer
 from cfswarm.deploy.virtual import VirtualSwarm
@@ -165,8 +166,10 @@ def run_mode(mode: str, streamer: SetpointStreamer, swarm, counts, members, n: i
         after = snapshot(swarm, counts, members)
         results[name] = delta(after, before, [(7, 1), (8, 0), (7, 0)])
         heights = [cf.true_position[2] for cf in swarm.crazyflies]
-        crashed = sum(cf.supervisor.crashed or cf.is_locked for cf in swarm.crazyflies)
-        print(f"  {mode} {name}: {sum(h > 0.3 for h in heights)} of {n} in the air, {crashed} crashed or locked")
+        why = collections.Counter(
+            cf.supervisor.lock_reason or "crashed" for cf in swarm.crazyflies if cf.supervisor.crashed or cf.is_locked
+        )
+        print(f"  {mode} {name}: {sum(h > 0.3 for h in heights)} of {n} in the air; crashed or locked: {dict(why)}")
     return results
 
 
@@ -182,16 +185,19 @@ def main() -> None:
     radios = [f"radio://{i % k}/80/2M" for i in range(n)]
     members = {radio: [i for i in range(n) if radios[i] == radio] for radio in dict.fromkeys(radios)}
     ids = [i // k + 1 for i in range(n)]
-    init_cflib_drivers()
     profile = profile_for(RadioConfig(dongle="crazyradio2-inline"))
     with (
         tempfile.TemporaryDirectory() as toc,
         VirtualSwarm(count=n, base_port=0, radios=radios, radio_profile=profile, radio_ids=ids) as swarm,
     ):
         counts = PortCounts(swarm.radios)
-        config = CflibLinkConfig(toc_cache_dir=Path(toc), pose_log_period_ms=100, estop_watchdog=True)
+        vehicles = [
+            VehicleConfig(f"cf{i + 1}", uri, f"cf{i + 1}", radio=radios[i], radio_id=ids[i])
+            for i, uri in enumerate(swarm.uris)
+        ]
         started = time.monotonic()
-        with CflibSwarm(swarm.uris, [f"cf{i + 1}" for i in range(n)], config) as links:
+        # the links in one worker process per radio, as a flight runs them (docs/radio-model.md §9)
+        with VehicleSwarm(vehicles, Path(toc), estop_watchdog=True, telemetry_hz=10.0, workers="per-radio") as links:
             links.connect_all(60.0)
             print(f"{n} cflib links connected in {time.monotonic() - started:.1f} s; {k} radios")
             broadcasters = {radio: UdpBroadcaster(radio, uri) for radio, uri in swarm.broadcast_uris.items()}
