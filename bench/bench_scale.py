@@ -30,6 +30,7 @@ import argparse
 import dataclasses
 import functools
 import gc
+import multiprocessing as mp
 import os
 import tempfile
 import threading
@@ -86,28 +87,63 @@ def scale_config(agents: int, radios: int, positions: str, mission_s: float, don
     return dataclasses.replace(cfg, vehicles=vehicles, mission=mission, safety=safety, workspace=workspace, radio=radio)
 
 
+POSE_SLOTS = 1 << 16  # PoseStamps' table: a 4 s mission of 49 Crazyflies forwards about 20,000 poses
+
+
+class PoseStamps:
+    """The frame each forwarded pose came from: its receipt time keyed by (vehicle index, position in mm), in shared
+    memory, so that the virtual swarm (in another process too) tells how old the very pose it applies is. A slot keeps
+    the newest pose that hashed to it; an applied pose whose slot another has taken since is counted unmatched."""
+
+    def __init__(self, context=None):
+        context = context or mp.get_context("spawn")
+        self.keys = context.RawArray("q", POSE_SLOTS)
+        self.stamps = context.RawArray("q", POSE_SLOTS)
+
+    @staticmethod
+    def key(index: int, position) -> int:
+        return hash((index, *(round(v * 1000.0) for v in position)))  # a tuple of ints hashes alike in every process
+
+    def note(self, index: int, position, t_ns: int) -> None:
+        key = self.key(index, position)
+        self.stamps[key % POSE_SLOTS] = t_ns  # the stamp first: a reader that sees the key sees its stamp
+        self.keys[key % POSE_SLOTS] = key
+
+    def stamp_of(self, index: int, position) -> int | None:
+        key = self.key(index, position)
+        return self.stamps[key % POSE_SLOTS] if self.keys[key % POSE_SLOTS] == key else None
+
+
 class FrameClock:
     """The receipt time of the newest frame the pose forwarder has taken (off the tick, docs/radio-model.md §10):
-    each forwarder's `forward_frame` is wrapped to note it, just before it forwards the frame's poses. `value` may
-    be a multiprocessing.Value, so that a virtual swarm in another process reads it (CLOCK_MONOTONIC is
-    system-wide)."""
+    each forwarder's `forward_frame` is wrapped to note it, just before it forwards the frame's poses, and its
+    `forward` to note each pose it is about to send in `stamps` (PoseStamps). `value` may be a multiprocessing.Value,
+    so that a virtual swarm in another process reads it (CLOCK_MONOTONIC is system-wide)."""
 
     FORWARDERS = (PoseForwarder, BroadcastPoseForwarder)
 
-    def __init__(self, value=None):
+    def __init__(self, value=None, stamps: PoseStamps | None = None):
         self.value = value if value is not None else _Box()
-        self._restore = [kind.forward_frame for kind in self.FORWARDERS]
-        for kind, forward_frame in zip(self.FORWARDERS, self._restore):
+        self.stamps = stamps or PoseStamps()
+        self._restore = [(kind.forward_frame, kind.forward) for kind in self.FORWARDERS]
+        for kind, (forward_frame, forward) in zip(self.FORWARDERS, self._restore):
 
             def noting(forwarder, frame, _forward_frame=forward_frame):
                 self.value.value = frame.t_ns
                 return _forward_frame(forwarder, frame)
 
-            kind.forward_frame = noting
+            def stamping(forwarder, updated_agents, _forward=forward):
+                updated = list(updated_agents)
+                index = {agent: k for k, agent in enumerate(forwarder.tracker.agents)}  # the config's order
+                for agent in updated:
+                    self.stamps.note(index[agent], forwarder.tracker.latest_pose(agent)[0], self.value.value)
+                return _forward(forwarder, updated)
+
+            kind.forward_frame, kind.forward = noting, stamping
 
     def close(self) -> None:
-        for kind, forward_frame in zip(self.FORWARDERS, self._restore):
-            kind.forward_frame = forward_frame
+        for kind, (forward_frame, forward) in zip(self.FORWARDERS, self._restore):
+            kind.forward_frame, kind.forward = forward_frame, forward
 
 
 class _Box:
@@ -116,11 +152,13 @@ class _Box:
 
 class PoseAges:
     """Wraps each virtual Crazyflie's localization handler: when it applies its own pose, how old the newest
-    frame the station tracked was (`frame_ns`, a FrameClock's value)."""
+    frame the station tracked was (`frame_ns`, a FrameClock's value), and how old the pose's own frame was
+    (`stamps`, a FrameClock's PoseStamps; None where it was not found)."""
 
-    def __init__(self, crazyflies, frame_ns):
-        self.frame_ns = frame_ns
+    def __init__(self, crazyflies, frame_ns, stamps: PoseStamps):
+        self.frame_ns, self.stamps = frame_ns, stamps
         self.ages_ms: list[float] = []
+        self.own_ages_ms: list[float | None] = []
         self.counts = [0] * len(crazyflies)
         self._lock = threading.Lock()
         for index, cf in enumerate(crazyflies):
@@ -128,23 +166,26 @@ class PoseAges:
 
             def timed(channel, payload, now, _original=original, _index=index, _cf=cf):
                 _original(channel, payload, now)
-                if isinstance(localization.decode(channel, payload, _cf.radio_id), localization.ExternalPosition):
-                    self._applied(_index)  # its own entry: the firmware applied a pose
+                pose = localization.decode(channel, payload, _cf.radio_id)
+                if isinstance(pose, localization.ExternalPosition):
+                    self._applied(_index, pose.position)  # its own entry: the firmware applied a pose
 
             cf._localization = timed
 
-    def _applied(self, index: int) -> None:
-        frame_ns = self.frame_ns.value
+    def _applied(self, index: int, position) -> None:
+        now_ns, frame_ns, own_ns = time.monotonic_ns(), self.frame_ns.value, self.stamps.stamp_of(index, position)
         if frame_ns:
             with self._lock:
-                self.ages_ms.append((time.monotonic_ns() - frame_ns) / 1e6)
+                self.ages_ms.append((now_ns - frame_ns) / 1e6)
+                self.own_ages_ms.append(None if own_ns is None else (now_ns - own_ns) / 1e6)
                 self.counts[index] += 1
 
-    def take(self) -> tuple[list[int], list[float]]:
-        """Counts so far, and the ages since the last take."""
+    def take(self) -> tuple[list[int], list[float], list[float | None]]:
+        """Counts so far, and the ages since the last take: against the newest frame, and against its own."""
         with self._lock:
             ages, self.ages_ms = self.ages_ms, []
-            return list(self.counts), ages
+            own, self.own_ages_ms = self.own_ages_ms, []
+            return list(self.counts), ages, own
 
 
 class InProcessLab:
@@ -157,11 +198,11 @@ class InProcessLab:
         lab = self._lab.__enter__()
         self.cfg, self.emulator_pid = lab.cfg, lab.emulator._process.pid
         self.clock = FrameClock()
-        self._ages = PoseAges(lab.swarm.crazyflies, self.clock.value)
+        self._ages = PoseAges(lab.swarm.crazyflies, self.clock.value, self.clock.stamps)
         self.radio_stats = lab.swarm.radio_stats
         return self
 
-    def poses(self) -> tuple[list[int], list[float]]:
+    def poses(self) -> tuple[list[int], list[float], list[float | None]]:
         return self._ages.take()
 
     def __exit__(self, *exc) -> None:
@@ -169,7 +210,7 @@ class InProcessLab:
         self._lab.__exit__(*exc)
 
 
-def _serve_swarm(spec: dict, truth_block: str, frame_ns, conn) -> None:
+def _serve_swarm(spec: dict, truth_block: str, frame_ns, stamps: PoseStamps, conn) -> None:
     """A row's virtual swarm in a process of its own, as real Crazyflies are not in the station's process.
     Answers "radios" (each radio's snapshot), "poses" (PoseAges.take), "heard" (the broadcasts each Crazyflie
     received) and "layout" (radio name -> its Crazyflies' count) until "stop"."""
@@ -189,7 +230,7 @@ def _serve_swarm(spec: dict, truth_block: str, frame_ns, conn) -> None:
     ).start()
     if spec["freeze"]:  # as the station freezes its own (docs/radio-model.md §12): no full collection stops the swarm
         gc.freeze()
-    ages = PoseAges(swarm.crazyflies, frame_ns)
+    ages = PoseAges(swarm.crazyflies, frame_ns, stamps)
     conn.send((swarm.uris, swarm.broadcast_uris))
     try:
         answers = {
@@ -218,8 +259,6 @@ class ProcessLab:
         self._pipe_lock = threading.Lock()
 
     def __enter__(self) -> "ProcessLab":
-        import multiprocessing as mp
-
         from cfswarm.deploy.config import MocapConfig
         from cfswarm.deploy.radio.crazyradio import address_byte, profile_for, radio_of
         from cfswarm.deploy.station.virtual_lab import spawn_positions
@@ -230,7 +269,8 @@ class ProcessLab:
         self._board = TruthBoard.create([v.rigid_body for v in vehicles])
         context = mp.get_context("spawn")
         self._frame_ns = context.Value("q", 0, lock=False)
-        self.clock = FrameClock(self._frame_ns) if self._pose_ages else None
+        self._stamps = PoseStamps(context)
+        self.clock = FrameClock(self._frame_ns, self._stamps) if self._pose_ages else None
         self._conn, child = context.Pipe()
         spec = {
             "names": [v.rigid_body for v in vehicles],
@@ -242,7 +282,7 @@ class ProcessLab:
             "freeze": self._freeze,
         }
         self._process = context.Process(
-            target=_serve_swarm, args=(spec, self._board.block_name, self._frame_ns, child), daemon=True
+            target=_serve_swarm, args=(spec, self._board.block_name, self._frame_ns, self._stamps, child), daemon=True
         )
         self._process.start()
         uris, broadcast = self._conn.recv()
@@ -266,7 +306,7 @@ class ProcessLab:
     def radio_stats(self) -> list[dict]:
         return self._ask("radios")
 
-    def poses(self) -> tuple[list[int], list[float]]:
+    def poses(self) -> tuple[list[int], list[float], list[float | None]]:
         return self._ask("poses")
 
     def broadcasts_heard(self) -> list[int]:
@@ -341,7 +381,7 @@ def _cpu_s(pid: int | None = None) -> float:
 def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen: bool = True) -> dict:
     """One flight of `cfg` on `lab_type(cfg)`; `frozen` False: the station's loop runs with its set-up back in the
     garbage collector's reach, as before the flight froze it (the lab's part is lab_type's: ProcessLab's freeze)."""
-    tick_ms, plan_ms, mission, mission_ages = [], [], {}, []
+    tick_ms, plan_ms, mission, mission_ages, own_ages = [], [], {}, [], []
     worker_pids: list[int] = []  # [radio] workers = "per-radio": the radio workers' processes
 
     def workers_cpu() -> float:
@@ -356,7 +396,7 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
             if any(s.kind is SetpointKind.VELOCITY for s in output.setpoints):
                 tick_ms.append((done_ns - output.t_ns) / 1e6)
                 if "start" not in mission:  # the mission's streaming: from here the rates count
-                    counts, _ = lab.poses()
+                    counts, _, _ = lab.poses()
                     mission.update(
                         start=time.monotonic(),
                         counts=counts,
@@ -368,8 +408,9 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
                         workers_cpu=workers_cpu(),
                     )
                 if mission["sampled_ns"] < done_ns - 500_000_000:  # snapshots cost the loop: twice a second
-                    counts, ages = lab.poses()
+                    counts, ages, own = lab.poses()
                     mission_ages.extend(ages)
+                    own_ages.extend(own)
                     mission.update(
                         sampled_ns=done_ns,
                         end=time.monotonic(),
@@ -456,6 +497,9 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
         "landed": sum(m == "landed" for m in summary.final_modes.values()),
         "agents": len(cfg.vehicles),
         "threads": dict(sorted(by_thread.items(), key=lambda kv: -kv[1])[:6]),
+        "own_age_p50": np.percentile(matched, 50) if (matched := [a for a in own_ages if a is not None]) else np.nan,
+        "own_age_p99": np.percentile(matched, 99) if matched else np.nan,
+        "own_matched": len(matched) / max(len(own_ages), 1),
         "full_collections_ms": [1e3 * seconds for seconds in pauses.within(mission["start"], mission["end"])],
     }
 
@@ -539,6 +583,8 @@ def main() -> None:
                 print(
                     "       CPU by thread kind: "
                     + ", ".join(f"{name} {share:.0%}" for name, share in r["threads"].items())
+                    + f"; pose age from its own frame p50/p99 {r['own_age_p50']:.1f} / {r['own_age_p99']:.1f} ms "
+                    f"({r['own_matched']:.0%} matched)"
                     + "; station's full collections in the mission: "
                     + (", ".join(f"{ms:.0f} ms" for ms in r["full_collections_ms"]) or "none"),
                     flush=True,
