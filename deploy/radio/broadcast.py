@@ -160,16 +160,25 @@ class CommandRepeat:
     interval_s: float = 0.001
 
 
-class CommandRepeater:
-    """Sends each command's packets `repeats` times, `interval_s` apart, from a thread of its own, in the order given:
-    the caller (the tick) never waits, and a command is never replaced, unlike a frame of poses. `close` sends what
-    is still queued first (a last stop is not lost). `sent` counts the commands sent, `errors` the failed ones."""
+def send_repeated(send_packets, packets: Sequence[bytes], repeat: CommandRepeat) -> None:
+    """`send_packets(packets)` `repeat.repeats` times, `repeat.interval_s` apart."""
+    for k in range(repeat.repeats):
+        if k:
+            time.sleep(repeat.interval_s)
+        send_packets(packets)
 
-    def __init__(self, name: str, send_packets):
+
+class CommandRepeater:
+    """Hands each command to `send_burst(packets, repeat)`, which sends it `repeats` times `interval_s` apart, from a
+    thread of its own, in the order given: the caller (the tick) never waits, and a command is never replaced, unlike
+    a frame of poses. `close` sends what is still queued first (a last stop is not lost). `sent` counts the commands
+    sent, `errors` the failed ones."""
+
+    def __init__(self, name: str, send_burst):
         self.name = name
         self.sent = 0
         self.errors = 0
-        self._send_packets = send_packets
+        self._send_burst = send_burst
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name=f"broadcast commands {name}", daemon=True)
         self._thread.start()
@@ -181,10 +190,7 @@ class CommandRepeater:
         while (item := self._queue.get()) is not None:
             packets, repeat = item
             try:
-                for k in range(repeat.repeats):
-                    if k:
-                        time.sleep(repeat.interval_s)
-                    self._send_packets(packets)
+                self._send_burst(packets, repeat)
                 self.sent += 1
             except LinkError as error:  # counted; the next command tries again
                 self.errors += 1
@@ -222,7 +228,7 @@ class UdpBroadcaster:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if host.startswith("127."):  # the first sendto would bind an unbound socket to 0.0.0.0 (lab rule: loopback)
             self._sock.bind(("127.0.0.1", 0))
-        self.commands = CommandRepeater(name, self.send)
+        self.commands = CommandRepeater(name, lambda packets, repeat: send_repeated(self.send, packets, repeat))
 
     def send_command(self, packets: Sequence[bytes], repeat: CommandRepeat) -> None:
         self.commands.send(packets, repeat)
@@ -308,7 +314,7 @@ class CrazyradioBroadcaster:
         self._radio.set_address(BROADCAST_ADDRESS)
         self._dongle = threading.Lock()  # frames and commands leave from two threads; the retry count is global
         self._sender = LatestFrameSender(name, self._send_frame)
-        self.commands = CommandRepeater(name, self._send_frame)
+        self.commands = CommandRepeater(name, self._send_burst)
 
     def send(self, packets: Sequence[bytes]) -> None:
         self._sender.send(packets)
@@ -317,15 +323,24 @@ class CrazyradioBroadcaster:
         self.commands.send(packets, repeat)
 
     def _send_frame(self, packets: Sequence[bytes]) -> None:
+        self._send_burst(packets, CommandRepeat(repeats=1))
+
+    def _send_burst(self, packets: Sequence[bytes], repeat: CommandRepeat) -> None:
+        """Every repeat under one retry count of 0: each set_arc is a USB control transfer (§6), two per repeat would
+        cost the dongle more than the packets; a frame of poses waits for the burst (repeats x interval,
+        docs/radio-model.md §11), the newest replacing any other meanwhile."""
         with self._dongle:
             try:
                 self._radio.set_arc(0)
-                for packet in packets:
-                    self._radio.send_packet(packet)
+                send_repeated(self._send_packets, packets, repeat)
             except Exception as error:  # noqa: BLE001 - a USB error must not stop the tick
                 raise LinkError(f"radio {self.name!r}: broadcast failed: {error}") from error
             finally:
                 self._radio.set_arc(self._restore_arc)
+
+    def _send_packets(self, packets: Sequence[bytes]) -> None:
+        for packet in packets:
+            self._radio.send_packet(packet)
 
     def close(self) -> None:
         self._sender.close()

@@ -21,6 +21,7 @@ from cfswarm.deploy.radio.broadcast import (
     encode_land,
     encode_stop,
     encode_takeoff,
+    send_repeated,
 )
 from cfswarm.deploy.station.streaming import Setpoint, SetpointKind, SetpointStreamer
 from cfswarm.deploy.virtual import VirtualSwarm
@@ -53,7 +54,7 @@ def test_a_non_finite_takeoff_is_refused_before_anything_is_sent():
 
 def test_the_repeater_sends_each_command_the_given_times_in_order_without_holding_the_caller():
     sent: list[bytes] = []
-    repeater = CommandRepeater(RADIO, lambda packets: sent.extend(packets))
+    repeater = CommandRepeater(RADIO, lambda packets, repeat: send_repeated(sent.extend, packets, repeat))
     started = time.monotonic()
     repeater.send([b"a", b"b"], CommandRepeat(repeats=3, interval_s=0.01))
     repeater.send([b"c"], CommandRepeat(repeats=2, interval_s=0.0))
@@ -241,3 +242,25 @@ def test_a_radio_that_cannot_broadcast_commands_names_the_dongle_and_the_fix():
         open_radio_commands(cfg, [object(), object()])  # no Crazyradio on this machine
     unicast = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, commands=CommandsConfig()))
     assert open_radio_commands(unicast, [object(), object()]) is None
+
+
+def test_on_a_crazyradio_a_burst_sets_the_retry_count_once_not_per_repeat(monkeypatch):
+    """Each set_arc is a USB control transfer (docs/radio-model.md §6): a command's repeats go out under one."""
+    from cflib.crtp import radiodriver
+
+    from cfswarm.deploy.radio.broadcast import CrazyradioBroadcaster
+
+    calls: list[tuple] = []
+
+    class Dongle:  # what cflib's RadioManager hands out: records what the broadcaster asks of the USB device
+        def __getattr__(self, name):
+            return lambda *args: calls.append((name, *args))
+
+    monkeypatch.setattr(radiodriver.RadioManager, "open", staticmethod(lambda devid: Dongle()))
+    broadcaster = CrazyradioBroadcaster(RADIO)
+    calls.clear()
+    broadcaster.send_command(encode_stop(), CommandRepeat(repeats=3, interval_s=0.0))
+    broadcaster.close()
+    arcs = [c for c in calls if c[0] == "set_arc"]
+    assert arcs == [("set_arc", 0), ("set_arc", radiodriver._nr_of_arc_retries)]
+    assert [c[1] for c in calls if c[0] == "send_packet"] == encode_stop() * 3
