@@ -200,6 +200,13 @@ def load_report(cfg: FlightConfig, virtual: bool = False) -> tuple[list[str], li
             )
     if cfg.radio.positions == "broadcast":
         problems += broadcast_problems(cfg, virtual)
+    elif cfg.radio.commands.mode == "broadcast" and not virtual:  # a rehearsal's virtual lab gives every radio one
+        problems += [
+            f"radio {radio!r}: no broadcast address for [radio.commands]; add it to [radio.broadcast] ({radio!r} = "
+            f'"udp://HOST:PORT") or set [radio.commands] mode = "unicast"'
+            for radio, members in radio_groups(cfg).items()
+            if radio not in cfg.radio.broadcast and any(cfg.vehicles[k].uri.startswith("udp://") for k in members)
+        ]
     return lines, problems
 
 

@@ -264,3 +264,16 @@ def test_on_a_crazyradio_a_burst_sets_the_retry_count_once_not_per_repeat(monkey
     arcs = [c for c in calls if c[0] == "set_arc"]
     assert arcs == [("set_arc", 0), ("set_arc", radiodriver._nr_of_arc_retries)]
     assert [c[1] for c in calls if c[0] == "send_packet"] == encode_stop() * 3
+
+
+def test_check_refuses_command_broadcasts_to_a_udp_radio_without_a_broadcast_address():
+    import dataclasses
+
+    from cfswarm.deploy.config import CommandsConfig, default_dry_run_config_path, load_config
+    from cfswarm.deploy.radio.crazyradio import load_report
+
+    cfg = load_config(default_dry_run_config_path())  # udp vehicles, each its own radio, no [radio.broadcast]
+    cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, commands=CommandsConfig(mode="broadcast")))
+    _lines, problems = load_report(cfg)
+    assert len(problems) == len(cfg.vehicles) and all('[radio.commands] mode = "unicast"' in p for p in problems)
+    assert load_report(cfg, virtual=True)[1] == []  # a dry-run's virtual radios have their broadcast ports
