@@ -122,6 +122,8 @@ class SwarmPhysics:
 
     # the step ------------------------------------------------------------------------------
     def step(self, est_position: np.ndarray, est_velocity: np.ndarray, est_yaw_deg: np.ndarray, dt: float) -> None:
+        if dt != self._rate_dt:  # a longer step of a loop catching up (deploy/virtual/swarm.py)
+            self.set_rate(dt)
         lim, tg = self.limits, self.targets
         mass_g = lim.mass_kg * GRAVITY
 
@@ -210,7 +212,8 @@ class SwarmPhysics:
         self._update_battery()
 
     def set_rate(self, dt: float) -> None:
-        """Precompute the per-step blend factors of the first-order lags for a fixed step."""
+        """Precompute the per-step blend factors of the first-order lags for a step of dt."""
+        self._rate_dt = dt
         self._attitude_blend = 1.0 - np.exp(-dt / self.limits.attitude_lag_s)
         self._yaw_blend = 1.0 - np.exp(-dt / self.limits.yaw_lag_s)
 

@@ -31,8 +31,12 @@ logger = logging.getLogger(__name__)
 
 MAX_CATCH_UP_STEPS = 5
 CATCH_UP_BUDGET_S = 0.002
-# Physics behind the clock by more than this (a stall, not a busy turn) gives the lost time up: the world resumes
-# from now. A shorter lag is caught up over the next turns, so a loaded machine delays the world, never slows it.
+# Behind the clock, a step integrates the time owed up to this much (5 steps at 250 Hz; the loops stay stable: the
+# thrust lag is blended exactly, the velocity loop's gain x step is 0.1): a process short of CPU keeps the clock's
+# pace at a coarser resolution instead of running the world in slow motion.
+MAX_STEP_S = 0.02
+# Physics behind the clock by more than this (a stall of the process, not a busy turn) gives the time up: the world
+# resumes from now and the planners' plans jump ahead of their vehicles (counted in physics_overruns).
 MAX_PHYSICS_LAG_S = 0.25
 # Timers due within this much of a turn are served in that turn (epoll waits in whole milliseconds anyway).
 TIMER_SLACK_S = 0.001
@@ -268,13 +272,15 @@ class VirtualSwarm:
             if now >= next_step:
                 # Catch up a few cheap steps at once, but go back to the sockets after a slow one: a request
                 # waits at most a few physics steps, however far behind physics is. The budget starts with the
-                # steps and the first one always runs, and the time still owed is kept for the next turns: a
-                # busy loop (49 vehicles' datagrams on a loaded machine) that skipped or dropped steps ran the
-                # world in slow motion while the station's clock ran on (docs/lab-path.md §6.2).
+                # steps and the first one always runs; a step behind the clock is longer (MAX_STEP_S), and the
+                # time still owed is kept for the next turns. A busy loop (49 vehicles' datagrams on a loaded
+                # machine) that skipped or dropped steps had run the world in slow motion, or not at all, while
+                # the station's clock ran on (docs/lab-path.md §6.2).
                 started, steps = clock(), 0
                 while now >= next_step and steps < MAX_CATCH_UP_STEPS:
-                    self._guarded(self._step, next_step)
-                    next_step += self._dt
+                    dt = min(max(self._dt, now - next_step), MAX_STEP_S)
+                    self._guarded(self._step, next_step, dt)
+                    next_step += dt
                     steps += 1
                     if clock() - started >= CATCH_UP_BUDGET_S:
                         break
@@ -297,8 +303,7 @@ class VirtualSwarm:
         except (BlockingIOError, InterruptedError):
             pass
 
-    def _step(self, t: float) -> None:
-        dt = self._dt
+    def _step(self, t: float, dt: float) -> None:
         for cf in self.crazyflies:
             cf.control_step(t)
         est = self.estimator

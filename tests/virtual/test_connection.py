@@ -88,11 +88,12 @@ def test_bind_conflict_names_the_port_and_the_fix():
 
 
 def test_connection_is_served_while_physics_lags(swarm, connect):
-    """Each physics step made 15 ms slow (4x the step period): cflib still connects and talks."""
+    """Each physics step made 30 ms slow (longer than the 20 ms a step may integrate when behind, so physics falls
+    further behind every turn): cflib still connects and talks."""
     real_step = swarm.physics.step
 
     def slow_step(*args):
-        time.sleep(0.015)
+        time.sleep(0.03)
         real_step(*args)
 
     swarm.physics.step = slow_step

@@ -11,30 +11,34 @@ from cfswarm.deploy.virtual.high_level import CMD_STOP, CMD_TAKEOFF_2
 HIGH_LEVEL_PORT = 8
 
 
-def test_physics_steps_while_every_loop_turn_outlasts_the_catch_up_budget(swarm):
-    """Each turn serves a vehicle that takes 4 ms (twice the catch-up budget), as datagrams and log timers of 49
-    vehicles on a loaded machine do: the world must still move, at least one physics step per turn."""
+def test_physics_keeps_the_clocks_pace_while_every_loop_turn_outlasts_the_catch_up_budget(swarm):
+    """Each turn serves a vehicle that takes 8 ms (4 times the catch-up budget, 2 physics periods) and each step takes
+    2.5 ms, as 49 vehicles' datagrams, log timers and steps do on a loaded machine: the world must neither stand still
+    (no step ran) nor move in slow motion (one 4 ms step per 10.5 ms turn); a longer step integrates the time owed."""
     vcf = swarm.crazyflies[0]
-    real_service, steps = vcf.service, []
-    real_step = swarm.physics.step
+    real_service, real_step = vcf.service, swarm.physics.step
+    simulated = []
 
     def slow_service(now, horizon=None):
         real_service(now, horizon)
-        time.sleep(0.004)
+        time.sleep(0.008)
         vcf.deadline = 0.0  # due again on the next turn
 
-    def counted_step(*args):
-        steps.append(time.monotonic())
-        real_step(*args)
+    def timed_step(est_position, est_velocity, est_yaw_deg, dt):
+        simulated.append(dt)
+        time.sleep(0.0025)
+        real_step(est_position, est_velocity, est_yaw_deg, dt)
 
-    swarm.physics.step = counted_step
+    swarm.physics.step = timed_step
     vcf.service = slow_service
     vcf.deadline = 0.0
     swarm._wake()
-    time.sleep(0.5)
+    t0 = time.monotonic()
+    time.sleep(1.0)
     vcf.service = real_service
     swarm.physics.step = real_step
-    assert len(steps) > 20, f"{len(steps)} physics steps in 0.5 s of 4 ms turns"
+    wall_s, simulated_s = time.monotonic() - t0, sum(simulated)
+    assert simulated_s > 0.7 * wall_s, f"{simulated_s:.2f} s simulated in {wall_s:.2f} s ({len(simulated)} steps)"
 
 
 def test_a_high_level_stop_in_flight_stops_the_motors_without_a_lock(swarm, raw):
