@@ -154,6 +154,7 @@ def flight(n: int, mission_s: float, folder: Path) -> None:
     from bench_scale import scale_config
     from cfswarm.deploy.agent.launcher import local_agents
     from cfswarm.deploy.commands._flight import summarise
+    from cfswarm.deploy.radio.base import LinkError
     from cfswarm.deploy.radio.factory import VehicleSwarm
     from cfswarm.deploy.recording.reader import FlightLog
     from cfswarm.deploy.station.runner import fly, mocap_source
@@ -173,13 +174,16 @@ def flight(n: int, mission_s: float, folder: Path) -> None:
     # radios from connecting within their 30 s (what the dry-run itself does at 49 here).
     with local_agents(cfg, root) as (agents_cfg, processes):
         settled_s = wait_until_idle([p.pid for p in processes.values()], 240.0)
-        print(f"N={n}: the agent processes started up in {settled_s:.0f} s")
+        print(f"N={n}: the agent processes started up in {settled_s:.0f} s (load {os.getloadavg()[0]:.1f})")
         with VirtualLab(cfg) as lab:
             source = mocap_source(lab.cfg)
             try:
                 with VehicleSwarm(lab.cfg.vehicles, folder / "toc", estop_watchdog=cfg.safety.estop_watchdog) as swarm:
                     flight_cfg = dataclasses.replace(lab.cfg, distribution=agents_cfg.distribution)
                     summary = fly(flight_cfg, swarm, source, "bench", log, show_view=False, on_tick=measure)
+            except LinkError as error:  # a starved virtual lab: the figure is that it did not fly
+                print(f"N={n}: no flight, the radios did not connect (load {os.getloadavg()[0]:.1f}): {error}")
+                return
             finally:
                 source.close()
     print(f"N={n}: flight of {time.perf_counter() - started:.0f} s (agents' start-up included)")
