@@ -352,6 +352,24 @@ class CollectorPauses:
         gc.callbacks.remove(self._note)
 
 
+def full_collection_ms() -> tuple[float, float]:
+    """What one full collection of this process costs now (its garbage collected first), and with what it holds
+    frozen as the flight freezes its set-up (docs/radio-model.md §12): the pause each would put in a flight."""
+
+    def timed() -> float:
+        started = time.perf_counter()
+        gc.collect()
+        return 1e3 * (time.perf_counter() - started)
+
+    gc.collect()
+    whole = timed()
+    gc.freeze()
+    try:
+        return whole, timed()
+    finally:
+        gc.unfreeze()
+
+
 def _thread_group(name: str) -> str:
     """Threads by kind: 'Thread-12 (_run)' -> '(_run)', 'UdpReceiveThread' stays."""
     head, _, target = name.partition(" ")
@@ -440,6 +458,7 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
                     on_tick=measure,
                     radio_stats=lab.radio_stats,
                 )
+                collection_ms = full_collection_ms()  # the links, the lab and the station's modules still alive
         finally:
             source.close()
     if not summary.preflight.passed:
@@ -500,6 +519,7 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
         "own_age_p50": np.percentile(matched, 50) if (matched := [a for a in own_ages if a is not None]) else np.nan,
         "own_age_p99": np.percentile(matched, 99) if matched else np.nan,
         "own_matched": len(matched) / max(len(own_ages), 1),
+        "collection_ms": collection_ms,
         "full_collections_ms": [1e3 * seconds for seconds in pauses.within(mission["start"], mission["end"])],
     }
 
@@ -586,7 +606,10 @@ def main() -> None:
                     + f"; pose age from its own frame p50/p99 {r['own_age_p50']:.1f} / {r['own_age_p99']:.1f} ms "
                     f"({r['own_matched']:.0%} matched)"
                     + "; station's full collections in the mission: "
-                    + (", ".join(f"{ms:.0f} ms" for ms in r["full_collections_ms"]) or "none"),
+                    + (", ".join(f"{ms:.0f} ms" for ms in r["full_collections_ms"]) or "none")
+                    + "; a full collection after it: {:.0f} ms, {:.1f} ms with the set-up frozen".format(
+                        *r["collection_ms"]
+                    ),
                     flush=True,
                 )
 
