@@ -580,6 +580,7 @@ def fly(
     live: LiveViewOptions | None = None,
     calls: OperatorCalls | None = None,
     script_steps: Callable[[int, int, Sequence[str]], dict] | None = None,
+    pipeline=None,
 ) -> FlightSummary:
     """Connect, preflight and (unless check_only) fly the mission; the flight log goes to `log_path`.
 
@@ -595,6 +596,9 @@ def fly(
     `calls`: a script's calls (docs/script-api.md §2), each an event, a land or stop one a request for all.
     `script_steps(t_ns, step, names)`: a script's flight's record of the commands each applied step flew, written
     to /script/commands: the input its replay flies again (docs/script-api.md §3).
+    `pipeline`: a distributed flight's station end (`distributed_pipeline`) made, with every agent ready, before
+    the radios connected (the agents' mesh forms when the station joins: docs/distribution.md §5); its maker closes
+    it. By default fly makes one after the arming.
     """
     from cfswarm.deploy.recording.recorder import Recorder, RunInfo
     from cfswarm.deploy.station.flight_log import StationRecorder
@@ -689,8 +693,7 @@ def fly(
                 station_recorder.event(
                     StationEvent(time.monotonic_ns(), Severity.WARNING, f"arming: {line}", ARMING_SOURCE)
                 )
-        pipeline = None
-        if cfg.distribution.mode == "zenoh":
+        if pipeline is None and cfg.distribution.mode == "zenoh":
             pipeline = distributed_pipeline(cfg, policy, environment, seeds)
             stack.callback(pipeline.close)
         station = Station(cfg, policy, seeds, environment, links, station_recorder, pipeline=pipeline)
