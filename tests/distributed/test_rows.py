@@ -146,3 +146,25 @@ def test_a_distributed_flight_and_its_replay_run_the_actor_row_by_row_an_in_proc
     distributed = text + '\n[distribution]\nmode = "zenoh"\nkey_file = "flight.key"\n'
     assert make_policy(loads_config(distributed, base_dir=tmp_path), 0)[0].row_by_row
     assert not make_policy(loads_config(text, base_dir=tmp_path), 0)[0].row_by_row
+
+
+def test_a_waypoint_agent_advances_its_own_route_as_the_station_does():
+    """A waypoint mission's agent keeps its own progress: over steps in which agents reach waypoints, each agent's
+    copy gives its row the bits of the station's batch."""
+    from cfswarm.deploy.station.missions import WaypointPolicy
+
+    n = 4
+    controller = ClassicalSearchTrackPolicy.for_environment(0.1, PhysicsParams())
+    routes = [np.array([[0.1 * i, 0.2], [-0.5, 0.5 - 0.1 * i], [0.6, -0.6]]) for i in range(n)]
+    station = WaypointPolicy(routes, 0.15, controller)
+    agents = [WaypointPolicy(routes, 0.15, controller) for _ in range(n)]
+    rng = np.random.default_rng(2)
+    advanced = 0
+    for step in range(6):
+        inputs = list(team_inputs(n, seed=step))
+        inputs[2] = np.array([route[min(step // 2, 2)] for route in routes]) + rng.normal(0.0, 0.02, (n, 2))
+        actions = station.act(observe(tuple(inputs), None))
+        for i, agent in enumerate(agents):
+            assert agent.act(observe(tuple(inputs), (i,))).tobytes() == actions[i : i + 1].tobytes(), (step, i)
+        advanced = sum(station.next)
+    assert advanced > 0 and [a.next[i] for i, a in enumerate(agents)] == station.next
