@@ -41,6 +41,7 @@ import numpy as np
 
 from cfswarm.deploy.config import RadioConfig, VehicleConfig, default_dry_run_config_path, load_config
 from cfswarm.deploy.pose_forwarding import BroadcastPoseForwarder, PoseForwarder
+from cfswarm.deploy.radio.base import LinkError
 from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.streaming import SetpointKind
@@ -580,13 +581,16 @@ def main() -> None:
                 cfg = scale_config(agents, radios, positions, args.mission_s, args.dongle, args.orientation)
                 cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, workers=workers))
                 frozen = collector == "frozen"
-                r = fly_row(
-                    cfg,
-                    folder / f"scale_{index}_{row}_{positions}_{workers}_{collector}.mcap",
-                    folder / "toc",
-                    functools.partial(ProcessLab, freeze=frozen) if args.lab_process else InProcessLab,
-                    frozen,
-                )
+                try:
+                    r = fly_row(
+                        cfg,
+                        folder / f"scale_{index}_{row}_{positions}_{workers}_{collector}.mcap",
+                        folder / "toc",
+                        functools.partial(ProcessLab, freeze=frozen) if args.lab_process else InProcessLab,
+                        frozen,
+                    )
+                except (LinkError, RuntimeError) as error:  # a connect or preflight that failed: the next rows fly
+                    r = {"failed": str(error).replace("\n", "; ")[:300]}
                 label = f"{agents:>4} {radios:>6} {positions:>9} {workers:>10} {collector:>9}"
                 if "failed" in r:
                     print(f"{label} | {r['failed']}", flush=True)
