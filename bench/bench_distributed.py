@@ -17,7 +17,7 @@ weights. The machine is shared: note `uptime` with the figures and compare the r
 `--flight N` instead flies `cfswarm dry-run --distributed`'s mission scaled to N vehicles through the real stack
 (one agent process each) and reports its policy steps against their period, missing replies and the replay.
 Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh] [--against REV --repeats 2]
-       python bench/bench_distributed.py --flight 49 [--mission-s 4] [--mesh-first]
+       python bench/bench_distributed.py --flight 49 [--mission-s 4]
        python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
        python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
        python bench/bench_distributed.py --burst 29 7000  (a receiver's, when 29 neighbours' states come at once)
@@ -28,7 +28,6 @@ Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mes
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import os
@@ -145,10 +144,7 @@ def agent_main(index: int, n: int, prefix: str, key_file: Path, hub: str, mesh: 
 
 
 # -- a distributed dry-run flight at N vehicles ------------------------------------------------------------------
-MESH_WAIT_S = 240.0  # --mesh-first: how long the station waits for every agent's ready token before the lab starts
-
-
-def flight(n: int, mission_s: float, folder: Path, mesh_first: bool) -> None:
+def flight(n: int, mission_s: float, folder: Path) -> None:
     """`cfswarm dry-run --distributed`'s flight with n vehicles (bench_scale's scaled mission, 17 per radio) through
     the real stack (one agent process each, the launcher's loopback [distribution]), the recorder on; prints the
     policy steps run of those scheduled, start -> apply against the step period, the steps with an agent's
@@ -156,15 +152,12 @@ def flight(n: int, mission_s: float, folder: Path, mesh_first: bool) -> None:
     root = Path(__file__).resolve().parents[1]
     sys.path[:0] = [str(root / "bench"), str(root)]
     from bench_scale import scale_config
-    from cfswarm.deploy.agent.launcher import local_agents
+    from cfswarm.deploy.agent.launcher import JoinedAgents
     from cfswarm.deploy.commands._flight import summarise
     from cfswarm.deploy.radio.base import LinkError
     from cfswarm.deploy.radio.factory import VehicleSwarm
     from cfswarm.deploy.recording.reader import FlightLog
-    from cfswarm.deploy.agent.settings import participant_settings
-    from cfswarm.deploy.agent.station_side import DistributedPipeline
-    from cfswarm.deploy.station.loop import Seeds
-    from cfswarm.deploy.station.runner import fly, make_policy, mocap_source
+    from cfswarm.deploy.station.runner import fly, mocap_source
     from cfswarm.deploy.station.virtual_lab import VirtualLab
 
     cfg = scale_config(n, -(-n // 17), "broadcast", mission_s, "crazyradio-pa")  # bench_scale's 49x3
@@ -176,37 +169,28 @@ def flight(n: int, mission_s: float, folder: Path, mesh_first: bool) -> None:
 
     log = folder / f"flight-{n}.mcap"
     started = time.perf_counter()
-    # The agents first, then (with --mesh-first) the station's end of the flight, until every agent is ready, and
-    # only then the virtual lab and the radios: 49 processes importing at once on 2 cores kept the lab's NatNet
-    # emulator from starting and the radios from connecting within their 30 s, and the agents' mesh, which forms
-    # when the station joins, took 97 s and 38 s of their CPU at 49 (BENCHMARKS.md) and starved connected radios.
-    with local_agents(cfg, root) as (agents_cfg, processes), contextlib.ExitStack() as stack:
-        pids = [p.pid for p in processes.values()]
-        settled_s = wait_until_idle(pids, 240.0)
-        print(f"N={n}: the agent processes started up in {settled_s:.0f} s (load {os.getloadavg()[0]:.1f})")
-        pipeline = None
-        if mesh_first:
-            seeds = Seeds.from_mission_seed(agents_cfg.mission.seed)
-            policy, environment = make_policy(agents_cfg, seeds.policy)
-            joining = time.monotonic()
-            settings = participant_settings(agents_cfg, station=True)
-            pipeline = DistributedPipeline(agents_cfg, policy, environment, seeds.sensor, settings)
-            stack.callback(pipeline.close)
-            ready = pipeline.wait_for_agents(MESH_WAIT_S)
-            print(
-                f"N={n}: station joined, every agent ready {ready} after {time.monotonic() - joining:.0f} s "
-                f"(load {os.getloadavg()[0]:.1f})"
-            )
-            if not ready:
-                return
-            wait_until_idle(pids, 60.0)
+    # As `cfswarm dry-run --distributed` does it (launcher.JoinedAgents): the agents, then the station's end of the
+    # flight until every agent is ready (their mesh formed), and only then the virtual lab and the radios.
+    joining = time.monotonic()
+    with JoinedAgents(cfg, root) as agents:
+        print(
+            f"N={n}: {len(agents.processes)} agent processes started and ready after {time.monotonic() - joining:.0f} s"
+            f" (load {os.getloadavg()[0]:.1f})"
+        )
         with VirtualLab(cfg) as lab:
             source = mocap_source(lab.cfg)
             try:
                 with VehicleSwarm(lab.cfg.vehicles, folder / "toc", estop_watchdog=cfg.safety.estop_watchdog) as swarm:
-                    flight_cfg = dataclasses.replace(lab.cfg, distribution=agents_cfg.distribution)
+                    flight_cfg = dataclasses.replace(lab.cfg, distribution=agents.cfg.distribution)
                     summary = fly(
-                        flight_cfg, swarm, source, "bench", log, show_view=False, on_tick=measure, pipeline=pipeline
+                        flight_cfg,
+                        swarm,
+                        source,
+                        "bench",
+                        log,
+                        show_view=False,
+                        on_tick=measure,
+                        pipeline=agents.pipeline,
                     )
             except LinkError as error:  # a starved virtual lab: the figure is that it did not fly
                 print(f"N={n}: no flight, the radios did not connect (load {os.getloadavg()[0]:.1f}): {error}")
@@ -235,29 +219,6 @@ def flight(n: int, mission_s: float, folder: Path, mesh_first: bool) -> None:
         f"{missing_steps}; {landed}/{n} landed at the mission's end; "
         f"replay --verify exit {done.returncode}: {verdict or done.stdout.strip()[-300:]}"
     )
-
-
-def wait_until_idle(pids: list[int], timeout_s: float) -> float:
-    """Seconds until every process has spent some CPU (it started) and spends almost none any more (it has
-    imported and set up, and waits for the station), or timeout_s."""
-    tick = os.sysconf("SC_CLK_TCK")
-
-    def cpu_s(pid: int) -> float:
-        try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
-            return (int(fields[11]) + int(fields[12])) / tick  # utime, stime
-        except (OSError, IndexError, ValueError):
-            return float("inf")  # gone: the flight will say so
-
-    started = time.monotonic()
-    last = [cpu_s(pid) for pid in pids]
-    while time.monotonic() - started < timeout_s:
-        time.sleep(1.0)
-        now = [cpu_s(pid) for pid in pids]
-        if all(spent > 0.3 and spent - before < 0.02 for spent, before in zip(now, last)):
-            break
-        last = now
-    return time.monotonic() - started
 
 
 # -- an agent's step beside its rounds ----------------------------------------------------------------------------
@@ -665,9 +626,6 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="with --against: runs of each side, alternating")
     parser.add_argument("--flight", type=int, metavar="N", help="a distributed dry-run flight of N vehicles instead")
     parser.add_argument("--mission-s", type=float, default=4.0, help="with --flight: the mission's length")
-    parser.add_argument(
-        "--mesh-first", action="store_true", help="with --flight: every agent ready before the lab and radios start"
-    )
     parser.add_argument("--step", action="store_true", help="an agent's step beside its rounds, at each --agents N")
     parser.add_argument("--policy", help="with --step: an exported policy instead of the classical controller")
     parser.add_argument(
@@ -710,7 +668,7 @@ def main() -> None:
         return
     if args.flight:
         with tempfile.TemporaryDirectory() as folder:
-            flight(args.flight, args.mission_s, Path(folder), args.mesh_first)
+            flight(args.flight, args.mission_s, Path(folder))
         return
     if args.against:
         compare(args)

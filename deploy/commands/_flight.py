@@ -54,15 +54,23 @@ def mocap_and_vehicles(cfg: FlightConfig) -> Iterator[tuple[MocapSource, Vehicle
         source.close()
 
 
-def run_session(command: str, cfg: FlightConfig, flight: Flight, virtual: bool = False) -> FlightSummary | ExitCode:
-    """Sets up (the virtual lab when `virtual`, then the mocap and the links), runs `flight` and closes it
-    all, under the command's stop-signal handler: the summary, or the exit code of what ended the session
-    before a flight (printed, never a traceback)."""
+def run_session(
+    command: str,
+    cfg: FlightConfig,
+    flight: Flight,
+    virtual: bool = False,
+    before_lab: contextlib.AbstractContextManager | None = None,
+) -> FlightSummary | ExitCode:
+    """Sets up (`before_lab`, e.g. a distributed dry-run's agents; the virtual lab when `virtual`; then the mocap
+    and the links), runs `flight` and closes it all, under the command's stop-signal handler: the summary, or the
+    exit code of what ended the session before a flight (printed, never a traceback)."""
     from cfswarm.deploy.station.virtual_lab import VirtualLab
 
     with OperatorSignals() as signals:
         try:
             with contextlib.ExitStack() as stack:
+                if before_lab is not None:
+                    stack.enter_context(before_lab)
                 lab = stack.enter_context(VirtualLab(cfg)) if virtual else None
                 cfg = lab.cfg if lab is not None else cfg
                 source, swarm = stack.enter_context(mocap_and_vehicles(cfg))

@@ -40,7 +40,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import contextlib
     import dataclasses
     import logging
     import sys
@@ -74,37 +73,36 @@ def run(args: argparse.Namespace) -> int:
     )
 
     def flight(lab_cfg, source, swarm, signals, lab):
-        # The agents start once the virtual lab is up (49 of them starting beside it made its NatNet emulator and
-        # the radio connects miss their limits) and at a lower priority (launcher.AGENT_NICENESS); the station
-        # still waits for every one of them to join before takeoff.
-        with agents as (distributed, processes):
-            if processes:
-                print(f"{len(processes)} agent processes over Zenoh on loopback ({distributed.distribution.station})")
-            summary = fly(
-                dataclasses.replace(lab_cfg, distribution=distributed.distribution),  # the agents' endpoints and key
-                swarm,
-                source,
-                "dry-run",
-                Path(args.log) if args.log else None,
-                config_text=path.read_text(),
-                show_view=not args.no_view and sys.stdout.isatty(),
-                signals=signals,
-                confirm_takeoff=go_no_go("dry-run", args.yes),
-                keys=True,
-                name=args.name or "",
-                note=args.note or "",
-                live=live,
-                radio_stats=lab.swarm.radio_stats if lab.swarm is not None else None,
-            )
+        # A distributed dry-run's agents started, and every one ready (their mesh formed), before the virtual lab
+        # (launcher.JoinedAgents): 49 agents starting or meshing beside it starved its NatNet emulator and radios.
+        if agents is not None:
+            print(f"{len(agents.processes)} agent processes over Zenoh on loopback ({agents.cfg.distribution.station})")
+        summary = fly(
+            lab_cfg if agents is None else dataclasses.replace(lab_cfg, distribution=agents.cfg.distribution),
+            swarm,
+            source,
+            "dry-run",
+            Path(args.log) if args.log else None,
+            config_text=path.read_text(),
+            show_view=not args.no_view and sys.stdout.isatty(),
+            signals=signals,
+            confirm_takeoff=go_no_go("dry-run", args.yes),
+            keys=True,
+            name=args.name or "",
+            note=args.note or "",
+            live=live,
+            radio_stats=lab.swarm.radio_stats if lab.swarm is not None else None,
+            pipeline=None if agents is None else agents.pipeline,
+        )
         # With safety.estop_watchdog armed, closing the links ends the keep-alives, so every landed virtual
         # Crazyflie's e-stop watchdog fires (the firmware cannot disarm it): expected, not worth a warning.
         logging.getLogger("cfswarm.deploy.virtual").setLevel(logging.ERROR)
         return summary
 
-    agents = contextlib.nullcontext((cfg, {}))
+    agents = None
     if args.distributed:
-        from cfswarm.deploy.agent.launcher import local_agents
+        from cfswarm.deploy.agent.launcher import JoinedAgents
 
-        agents = local_agents(cfg, Path.cwd())
-    summary = run_session("dry-run", cfg, flight, virtual=True)
+        agents = JoinedAgents(cfg, Path.cwd())
+    summary = run_session("dry-run", cfg, flight, virtual=True, before_lab=agents)
     return summary if isinstance(summary, ExitCode) else print_summary(summary)

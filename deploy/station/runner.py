@@ -469,9 +469,11 @@ def land_lost_agents(
     return tuple(r.over(Operator.LAND) if i in lost else r for i, r in enumerate(requests))
 
 
-def distributed_pipeline(cfg: FlightConfig, policy, environment, seeds: Seeds):
-    """The station's end of a distributed flight, once every agent process has joined (docs/distribution.md §5);
-    FlightAborted naming the missing ones."""
+def distributed_pipeline(
+    cfg: FlightConfig, policy, environment, seeds: Seeds, join_timeout_s: float = AGENTS_JOIN_TIMEOUT_S
+):
+    """The station's end of a distributed flight, once every agent process has joined, within `join_timeout_s`
+    (docs/distribution.md §5); FlightAborted naming the missing ones."""
     from cfswarm.consensus.zenoh_transport import DistributionError
     from cfswarm.deploy.agent.settings import participant_settings
     from cfswarm.deploy.agent.station_side import DistributedPipeline
@@ -480,11 +482,16 @@ def distributed_pipeline(cfg: FlightConfig, policy, environment, seeds: Seeds):
         pipeline = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
     except DistributionError as error:
         raise FlightAborted(f"[distribution]: {error}") from None
-    if not pipeline.wait_for_agents(AGENTS_JOIN_TIMEOUT_S):
+    try:
+        joined = pipeline.wait_for_agents(join_timeout_s)
+    except BaseException:  # a stop signal while waiting
+        pipeline.close()
+        raise
+    if not joined:
         missing = [cfg.vehicles[i].name for i in range(len(cfg.vehicles)) if i not in pipeline.bus.members("ready")]
         pipeline.close()
         raise FlightAborted(
-            f"no agent process joined for {', '.join(missing)} within {AGENTS_JOIN_TIMEOUT_S:.0f} s: "
+            f"no agent process joined for {', '.join(missing)} within {join_timeout_s:.0f} s: "
             f"start `cfswarm agent CONFIG --name NAME` for each (docs/distribution.md §5)"
         )
     return pipeline
