@@ -18,6 +18,7 @@ ways between the station and its own child only: nothing from outside the statio
 from __future__ import annotations
 
 import contextlib
+import gc
 import itertools
 import logging
 import multiprocessing as mp
@@ -155,6 +156,9 @@ class _Worker:
         target = self.target(index)
         try:
             result = getattr(target, method)(*args)
+            # What the set-up calls made (cflib, the links, their TOCs and parameters) out of the collector's reach:
+            # a full collection over it stops this dongle's links for 60-100 ms (docs/radio-model.md §12).
+            gc.freeze()
             self.send(("reply", call_id, result, self.snapshot()))
         except LinkError as error:
             self.send(("error", call_id, str(error)))
