@@ -16,6 +16,7 @@ client, unmodified cflib links, the station, the recorder on. Per row:
 `--collector frozen as-before` flies each row twice in the same run: as the station flies (its set-up frozen out of
 the garbage collector for the loop, and the lab process's likewise) and as before that (the first tick unfreezes
 the station's, the lab process freezes nothing): the pose-age tail of a full collection (docs/radio-model.md §12).
+The radio workers freeze their own either way (their process is the product's, out of the bench's reach).
 
 The machine is shared: note `uptime` beside the figures. Usage:
   python bench/bench_scale.py [--rows 3x1 10x1 30x2 49x3] [--positions broadcast unicast] [--mission-s 4]
@@ -550,7 +551,8 @@ def main() -> None:
         default=["frozen"],
         choices=("frozen", "as-before"),
         help="frozen: the station (and --lab-process's swarm) fly with their set-up frozen out of the garbage "
-        "collector, as the station does; as-before: neither is (a full collection can stop them mid-flight)",
+        "collector, as the station does; as-before: neither is (a full collection can stop them mid-flight); the radio "
+        "workers freeze theirs either way",
     )
     parser.add_argument(
         "--workers",
