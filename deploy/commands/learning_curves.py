@@ -3,6 +3,8 @@ seed as one arm (its mean and range: the paper's Fig. 6), and the evaluation fig
 
 from __future__ import annotations
 
+from cfswarm.deploy.commands._arguments import integer
+
 NAME = "learning-curves"
 HELP = (
     "plot the learning curves of training runs in one PNG, runs that differ only in seed as one arm (mean and "
@@ -13,10 +15,17 @@ HELP = (
 def add_arguments(parser) -> None:
     parser.add_argument("runs", nargs="+", help="run folders written by `cfswarm train` (each has metrics.csv)")
     parser.add_argument("--out", required=True, help="PNG to write")
+    parser.add_argument(
+        "--until",
+        type=integer(1),
+        help="only each run's rows up to this many environment steps (compare runs stopped at different points "
+        "at one budget; `cfswarm train --stop-at` gives the same rows)",
+    )
 
 
 def run(args) -> int:
     import json
+    import math
     from pathlib import Path
 
     from cfswarm.policy.reporting import RunFigures, comparison, group_by_arm, load_history, plot_learning_curves
@@ -28,7 +37,7 @@ def run(args) -> int:
             return 2
         try:
             configs[folder.name] = json.loads((folder / "config.json").read_text())
-            histories[folder.name] = load_history(folder)
+            histories[folder.name] = [row for row in load_history(folder) if row["step"] <= (args.until or math.inf)]
             figures[folder.name] = RunFigures.of(folder.name, configs[folder.name]["seed"], histories[folder.name])
         except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as error:
             print(f"cfswarm learning-curves: {folder} is not a training run folder with evaluations ({error})")

@@ -104,4 +104,6 @@ def test_a_folder_that_is_not_an_evaluated_run_is_refused_by_name(tmp_path, caps
     assert main(["learning-curves", run, "--out", str(tmp_path / "x.png")]) == 2
     assert f"{run} is not a training run folder with evaluations" in capsys.readouterr().out
     assert main(["learning-curves", str(tmp_path / "missing"), "--out", str(tmp_path / "x.png")]) == 2
+    evaluated = write_run(tmp_path / "evaluated", ABLATION, history(0.3))  # first evaluation at 1600 steps
+    assert main(["learning-curves", evaluated, "--until", "1599", "--out", str(tmp_path / "x.png")]) == 2
     assert not (tmp_path / "x.png").exists()
