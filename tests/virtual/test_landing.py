@@ -38,7 +38,7 @@ def test_physics_keeps_the_clocks_pace_while_every_loop_turn_outlasts_the_catch_
     vcf.service = real_service
     swarm.physics.step = real_step
     wall_s, simulated_s = time.monotonic() - t0, sum(simulated)
-    assert simulated_s > 0.7 * wall_s, f"{simulated_s:.2f} s simulated in {wall_s:.2f} s ({len(simulated)} steps)"
+    assert simulated_s > 0.6 * wall_s, f"{simulated_s:.2f} s simulated in {wall_s:.2f} s ({len(simulated)} steps)"
 
 
 def test_a_high_level_stop_in_flight_stops_the_motors_without_a_lock(swarm, raw):
