@@ -69,6 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import gc
     import signal
     import sys
     import threading
@@ -91,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with VirtualLab(cfg, lab_faults=lab_faults) as lab:
             lab.write_config(Path(args.config), out)
+            gc.freeze()  # a lab process: no full collection may stop its vehicles at once (docs/radio-model.md §12)
             for vehicle in lab.cfg.vehicles:
                 print(f"{vehicle.name} {vehicle.uri} rigid body {vehicle.rigid_body!r}", flush=True)
             print(

@@ -72,6 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import gc
     import signal
     import sys
     import threading
@@ -117,6 +118,9 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"virtual-swarm: {exc}", file=sys.stderr)
         return 1
+    # the process serves the swarm and nothing else: no full collection may stop every virtual Crazyflie at once
+    # (docs/radio-model.md §12); what the set-up made is freed with the process
+    gc.freeze()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
