@@ -88,14 +88,44 @@ def test_a_dry_run_on_a_terminal_shows_the_preflight_and_a_no_takes_nothing_off(
     assert not log.exists()
 
 
+def child_processes(pid: int) -> list[int]:
+    """The processes `pid` started that are still its children (Linux's /proc)."""
+    tasks = Path(f"/proc/{pid}/task")
+    return [int(child) for task in tasks.iterdir() for child in (task / "children").read_text().split()]
+
+
+def have_ended(pids: list[int], timeout_s: float = 10) -> bool:
+    """Whether each of `pids` is gone or a zombie (exited, not yet reaped by whoever adopted it) within
+    `timeout_s`: multiprocessing's resource tracker ends only once the command has (its pipe closes)."""
+
+    def ended(pid: int) -> bool:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except FileNotFoundError:
+            return True
+        return stat.rpartition(")")[2].split()[0] == "Z"
+
+    deadline = time.monotonic() + timeout_s
+    while not all(ended(pid) for pid in pids):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 def test_a_stop_signal_at_the_question_takes_nothing_off_and_closes_everything(tmp_path):
+    """The signal comes the moment the prompt is out: the race that left the command waiting for a line
+    (docs/flight-operations.md §3.1; tests/test_go_no_go_question.py forces it for each stop signal)."""
     log = tmp_path / "interrupted.mcap"
     with on_terminal("dry-run", "--no-view", "--log", str(log)) as (process, master):
         read_until(process, "take off? [y/N] ")
+        children = child_processes(process.pid)  # the virtual lab's and the mocap's worker processes
         process.send_signal(signal.SIGINT)
-        out, err = process.communicate(timeout=60)
+        out, err = process.communicate(timeout=30)  # the teardown takes about a second
     assert process.returncode == ExitCode.OPERATOR_ABORT, out + err
-    assert "SIGINT before takeoff: nothing took off" in err and "Traceback" not in err, err
+    assert "SIGINT before takeoff: nothing took off; links, mocap and virtual lab closed" in err, err
+    assert "Traceback" not in err and "leaked" not in err, err  # the resource tracker names unlinked shared memory
+    assert children and have_ended(children), children
     assert not log.exists()
 
 

@@ -8,6 +8,7 @@ import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from cfswarm.deploy.commands._question import ask_yes_no
 from cfswarm.deploy.config import ConfigError, FlightConfig, config_to_dict, load_config, parse_config
 from cfswarm.deploy.radio.base import LinkError
 from cfswarm.deploy.radio.factory import VehicleSwarm
@@ -128,7 +129,7 @@ def preflight_lines(report) -> list[str]:
 def go_no_go(command: str, assume_yes: bool) -> Callable[[PreflightReport], bool]:
     """The question after a passed preflight: its table, then take off? `assume_yes` (--yes, a scripted run)
     takes off at once; without a terminal on stdin only a dry-run gets here (fly refuses first) and proceeds.
-    Ctrl-C at the question is a stop signal before takeoff: nothing takes off."""
+    A stop signal at the question (Ctrl-C) is one before takeoff: nothing takes off (docs/flight-operations.md §3.1)."""
 
     def confirm(report: PreflightReport) -> bool:
         print("preflight passed:")
@@ -139,11 +140,7 @@ def go_no_go(command: str, assume_yes: bool) -> Callable[[PreflightReport], bool
         if not sys.stdin.isatty():
             print(f"{command}: no terminal on stdin to ask: taking off", flush=True)
             return True
-        try:
-            answer = input("take off? [y/N] (the preflight runs again first) ")
-        except EOFError:
-            return False
-        return answer.strip().lower() in ("y", "yes")
+        return ask_yes_no("take off? [y/N] (the preflight runs again first) ")
 
     return confirm
 

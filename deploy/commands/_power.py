@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
+from cfswarm.deploy.commands._question import ask_yes_no
 from cfswarm.deploy.station.exit_codes import ExitCode
 
 if TYPE_CHECKING:  # the command line is built without importing the configuration or cflib
@@ -75,8 +76,4 @@ def ask_to_reboot(names: list[str], assume_yes: bool) -> bool:
     if not sys.stdin.isatty():
         print(f"preflight: {listed} locked; reboot with `cfswarm reboot CONFIG` (or fly with --yes)", file=sys.stderr)
         return False
-    try:
-        answer = input(f"preflight: {listed} locked (only a reboot clears that). Reboot now? [y/N] ")
-    except EOFError:
-        return False
-    return answer.strip().lower() in ("y", "yes")
+    return ask_yes_no(f"preflight: {listed} locked (only a reboot clears that). Reboot now? [y/N] ")
