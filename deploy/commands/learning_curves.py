@@ -49,7 +49,7 @@ def run(args) -> int:
         for name in names:
             run = figures[name]
             print(
-                f"  {name}: {run.steps} steps, {run.updates} updates in {run.wall_s / 60:.1f} min "
+                f"  {name}: {run.steps} steps, {run.updates} updates, {run.wall_s / 60:.1f} min since its last start "
                 f"({run.updates_per_s:.2f} updates/s); last evaluation "
                 + ", ".join(f"{key} {value:.3f}" for key, value in run.final.items())
             )

@@ -79,7 +79,7 @@ def test_the_command_plots_the_arms_and_says_whether_their_seeds_separate(tmp_pa
     printed = capsys.readouterr().out
     assert (tmp_path / "fig6.png").stat().st_size > 10_000
     assert "encoder = softargmax: 2 run(s)" in printed and "encoder = flatten: 2 run(s)" in printed
-    assert "soft2: 6400 steps, 800 updates in 1.1 min (12.50 updates/s)" in printed
+    assert "soft2: 6400 steps, 800 updates, 1.1 min since its last start (12.50 updates/s)" in printed
     assert (
         "r_avg: encoder = softargmax 0.417 [0.408, 0.426]; encoder = flatten 0.323 [0.308, 0.338]: separate; "
         "encoder = softargmax minus encoder = flatten, seed by seed: +0.100, +0.088" in printed
