@@ -129,6 +129,7 @@ def plot_learning_curves(arms: dict[str, list[History]], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     for index, (label, runs) in enumerate(arms.items()):
@@ -142,6 +143,7 @@ def plot_learning_curves(arms: dict[str, list[History]], path: Path) -> None:
                 ax.fill_between(steps, values.min(axis=0), values.max(axis=0), color=f"C{index}", alpha=0.2)
             ax.set_title(title)
             ax.set_xlabel("environment steps")
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda steps, _: f"{steps / 1000:g}k"))  # 80000s overlap
             ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
