@@ -63,7 +63,10 @@ def flight_log(tmp_path_factory, toc_cache):
 def test_replay_is_bit_identical_and_fast(flight_log):
     report = replay(flight_log)
     assert report.identical, report.divergence
-    assert report.compared["/gp/state"] == report.steps == 10
+    # every step the flight ran is compared. How many of its 10 ran is the loop's timing: a step starts once the
+    # previous one is applied and the mission ends on time, so on a loaded machine (a 49-vehicle flight in the other
+    # test worker) a few steps start late and the last ones never do (4 of 10 seen once in `make test`)
+    assert report.compared["/gp/state"] == report.steps >= 3
     assert report.compared["/setpoint"] > 10
     assert report.speed > 2.0  # the benchmark measures it properly; this only catches a collapse
 
