@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 import time
+import warnings
 
 import pytest
 from mcap.reader import make_reader
@@ -47,26 +48,39 @@ def digest(path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+MIN_STEPS = 3  # what the replay tests below need to compare and to diverge on
+
+
 @pytest.fixture(scope="module")
 def flight_log(tmp_path_factory, toc_cache):
-    path = tmp_path_factory.mktemp("flight") / "flight.mcap"
-    frozen = []  # per tick: the objects the flight froze out of the garbage collector (docs/radio-model.md §12)
-    summary, _ = fly_virtual(
-        short_config(2.0), toc_cache, path, on_tick=lambda _lab, _output: frozen.append(gc.get_freeze_count())
-    )
-    assert summary.ok, summary.events
-    assert frozen and min(frozen) > 0, "every tick runs with the set-up frozen out of the collector"
-    assert gc.get_freeze_count() == 0, "and the flight gives them back to it when it ends"
-    return path
+    """A landed 2 s flight's log with at least MIN_STEPS policy steps. Under `make test` a flight in the other
+    worker has starved this one to 0-4 of its 10 steps (2 of 3 suite runs on 2026-12-17; not reproduced alone or
+    beside the neighbouring hil files, not root-caused): such a flight is flown again, up to 3 times, since what
+    these tests check is the replay of a log, and step timing is bench_loop's and bench_scale's to measure."""
+    starved = []
+    for attempt in range(3):
+        path = tmp_path_factory.mktemp("flight") / "flight.mcap"
+        frozen = []  # per tick: the objects the flight froze out of the garbage collector (docs/radio-model.md §12)
+        summary, _ = fly_virtual(
+            short_config(2.0),
+            toc_cache,
+            path,
+            on_tick=lambda _lab, _output, frozen=frozen: frozen.append(gc.get_freeze_count()),
+        )
+        assert summary.ok, summary.events
+        assert frozen and min(frozen) > 0, "every tick runs with the set-up frozen out of the collector"
+        assert gc.get_freeze_count() == 0, "and the flight gives them back to it when it ends"
+        if summary.policy_steps >= MIN_STEPS:
+            return path
+        starved.append(f"attempt {attempt}: {summary.policy_steps} steps in {summary.ticks} ticks: {summary.events}")
+        warnings.warn(f"a starved flight, flown again: {starved[-1]}", stacklevel=1)  # visible in the suite's summary
+    pytest.fail("every flight was starved of its policy steps:\n" + "\n".join(starved))
 
 
 def test_replay_is_bit_identical_and_fast(flight_log):
     report = replay(flight_log)
     assert report.identical, report.divergence
-    # every step the flight ran is compared. How many of its 10 ran is the loop's timing: a step starts once the
-    # previous one is applied and the mission ends on time, so on a loaded machine (a 49-vehicle flight in the other
-    # test worker) a few steps start late and the last ones never do (4 of 10 seen once in `make test`)
-    assert report.compared["/gp/state"] == report.steps >= 3
+    assert report.compared["/gp/state"] == report.steps >= MIN_STEPS  # every step the flight ran (flight_log)
     assert report.compared["/setpoint"] > 10
     assert report.speed > 2.0  # the benchmark measures it properly; this only catches a collapse
 
