@@ -31,7 +31,11 @@ def test_write_and_read_back_every_type(swarm, connect):
             param.set_value(name, value)
         for name, value in values.items():
             assert swarm.wait_until(lambda name=name, value=value: vcf.params.get(name) == value, timeout_s=2.0), name
-            assert float(param.get_value(name)) == pytest.approx(value), name
+            # cflib's get_value reads its cache, which takes the value from the write's echo on its own thread: on a
+            # loaded machine the Crazyflie holds the value before cflib has read the echo (1.5, the default, seen)
+            assert swarm.wait_until(
+                lambda name=name, value=value: float(param.get_value(name)) == pytest.approx(value), timeout_s=2.0
+            ), f"{name}: cflib has {param.get_value(name)}"
     with connect(swarm.uris[0]) as scf:  # read from the Crazyflie again on a new connection
         for name, value in values.items():
             assert float(scf.cf.param.get_value(name)) == pytest.approx(value), name
