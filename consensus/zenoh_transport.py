@@ -8,6 +8,9 @@ Key layout (docs/distribution.md §2), P the flight's prefix, S a sender id (an 
 Every payload is sealed (docs/distribution.md §3): a header (sender, step, round), the body, and an HMAC-SHA256
 with the flight's key over the key expression, the header and the body. A receiver accepts a sender's
 (step, round) on a channel only if it is newer than the last one it accepted there: replays are refused.
+
+One session may host a team of agents (docs/distribution.md §9): each keeps its own keys and tokens, a remote
+message is checked once for the whole team, and the members' states reach each other in memory.
 """
 
 from __future__ import annotations
@@ -26,16 +29,15 @@ import struct
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
 import zenoh
 
-from .message import GPStateMessage, MessageError, claimed_sender
+from .message import GPStateMessage, MessageError
 from .node import GPNode
-from .transport import Transport
 
 _log = logging.getLogger(__name__)
 
@@ -60,6 +62,7 @@ SEAL_REJECT_REASONS = (
     "unknown_sender",  # not a participant of this flight
     "replay",  # a (step, round) not newer than the last accepted from that sender on that channel
     "late",  # a GP state of a round this agent has already closed
+    "hosted_sender",  # a remote message on the key of a participant this session hosts: an impostor, or a twin
 )
 
 _ENDPOINT = re.compile(r"^(tcp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})$")
@@ -228,24 +231,28 @@ def _close(session: zenoh.Session) -> None:
 
 
 class FlightBus:
-    """One participant's Zenoh session of a flight: sealed puts, checked subscriptions, membership.
+    """One process's Zenoh session of a flight: sealed puts, checked subscriptions, membership.
 
-    `participants` are the sender ids accepted (the agents and STATION). Close it (or use `with`): an open
-    session keeps the interpreter from exiting.
+    `hosted` are the participants this session speaks for (one agent, a team of agents, or STATION), each on its
+    own keys and tokens; `participants` the sender ids accepted (the agents and STATION). Close it (or use `with`):
+    an open session keeps the interpreter from exiting.
     """
 
-    def __init__(self, settings: ZenohSettings, me: int, participants: Iterable[int]) -> None:
+    def __init__(self, settings: ZenohSettings, hosted: Iterable[int], participants: Iterable[int]) -> None:
         self.settings = settings
-        self.me = int(me)
-        self.participants = frozenset(int(p) for p in participants) | {self.me}
+        self.hosted = tuple(sorted({int(h) for h in hosted}))
+        if not self.hosted:
+            raise ValueError("a FlightBus hosts at least one participant")
+        self.participants = frozenset(int(p) for p in participants) | set(self.hosted)
         self.rejected: Counter[str] = Counter()
         self._last: dict[tuple[str, int], tuple[int, int]] = {}
         self._lock = threading.Lock()
         self._present: dict[str, set[int]] = {channel: set() for channel in PRESENCE}
         self._presence_change = threading.Condition(self._lock)
         self._subscribers: list[zenoh.Subscriber[None]] = []
-        self._tokens: dict[str, zenoh.LivelinessToken] = {}
-        self._publishers: dict[str, tuple[str, zenoh.Publisher]] = {}  # channel: (its key, declared once)
+        self._tokens: dict[tuple[str, int], zenoh.LivelinessToken] = {}
+        # (channel, sender): (its key, its publisher, declared once)
+        self._publishers: dict[tuple[str, int], tuple[str, zenoh.Publisher]] = {}
         self.session = zenoh.open(zenoh_config(settings))
         try:
             for channel in PRESENCE:
@@ -259,41 +266,46 @@ class FlightBus:
             raise
 
     def join(self) -> None:
-        """Declare this participant's membership token. Call it after subscribing: a session's declarations
+        """Declare every hosted participant's membership token. Call it after subscribing: a session's declarations
         reach a peer in order, so whoever sees the token also sees the subscriptions (docs/distribution.md §2)."""
         self._declare("members")
 
     def announce_ready(self) -> None:
-        """Declare the ready token: this participant sees the members it must talk to (docs/distribution.md §2)."""
+        """Declare the ready tokens: the hosted participants see the members they must talk to
+        (docs/distribution.md §2)."""
         self._declare("ready")
 
     def _declare(self, channel: str) -> None:
-        if channel not in self._tokens:
-            self._tokens[channel] = self.session.liveliness().declare_token(self.key(channel, self.me))
+        for sender in self.hosted:
+            if (channel, sender) not in self._tokens:
+                self._tokens[(channel, sender)] = self.session.liveliness().declare_token(self.key(channel, sender))
 
     def key(self, channel: str, sender: int | str) -> str:
         return f"{self.settings.prefix}/{channel}/{sender}"
 
-    def put(self, channel: str, step: int, round_index: int, body: bytes) -> int:
-        """Seal and publish `body` on this participant's key of `channel`; returns the bytes sent."""
-        if channel not in self._publishers:
-            # Declared once per channel: Zenoh resolves the key and its routes then, not on every message. BLOCK:
+    def put(self, channel: str, sender: int, step: int, round_index: int, body: bytes) -> int:
+        """Seal and publish `body` on hosted participant `sender`'s key of `channel`; returns the bytes sent."""
+        if (channel, sender) not in self._publishers:
+            if sender not in self.hosted:
+                raise ValueError(f"this session hosts {list(self.hosted)}, it cannot speak for {sender}")
+            # Declared once per key: Zenoh resolves the key and its routes then, not on every message. BLOCK:
             # a round's state must not be dropped on a full queue; express: sent at once, not held for a batch.
-            key_expr = self.key(channel, self.me)
-            self._publishers[channel] = (
+            key_expr = self.key(channel, sender)
+            self._publishers[(channel, sender)] = (
                 key_expr,
                 self.session.declare_publisher(
                     key_expr, congestion_control=zenoh.CongestionControl.BLOCK, express=True
                 ),
             )
-        key_expr, publisher = self._publishers[channel]
-        payload = seal(self.settings.key, key_expr, self.me, step, round_index, body)
+        key_expr, publisher = self._publishers[(channel, sender)]
+        payload = seal(self.settings.key, key_expr, sender, step, round_index, body)
         publisher.put(payload)
         return len(payload)
 
     def subscribe(self, channel: str, handler: Callable[[Sealed], None]) -> None:
-        """Call handler (on a Zenoh thread) with every sealed message of another participant on `channel`
-        that checks out and is newer than the last one accepted from its sender there."""
+        """Call handler (on a Zenoh thread) with every sealed message of another process's participant on
+        `channel` that checks out and is newer than the last one accepted from its sender there: once per sample
+        for the whole session, whatever team it hosts."""
 
         def on_sample(sample: zenoh.Sample) -> None:
             message = self.check(channel, str(sample.key_expr), sample.payload.to_bytes())
@@ -315,6 +327,8 @@ class FlightBus:
                 raise MessageError("sender_mismatch", f"sender {sender} published on {key_expr}")
             if sender not in self.participants:
                 raise MessageError("unknown_sender", f"sender {sender} is not a participant of this flight")
+            if sender in self.hosted:  # remote samples only reach a subscriber: not the hosted one's own
+                raise MessageError("hosted_sender", f"another process speaks as {sender}, which this one hosts")
             with self._lock:
                 last = self._last.get((channel, sender))
                 if last is not None and (step, round_index) <= last:
@@ -363,15 +377,20 @@ class FlightBus:
         self.close()
 
 
-class ZenohTransport(Transport):
-    """Agent `agent_id`'s consensus endpoint on a FlightBus: a state is published for (step, round), and
-    receive() offers only the neighbours' states of the round this agent is in (start_round)."""
+class ZenohTransport:
+    """The consensus endpoint of the agents a FlightBus hosts (one, or a team; docs/distribution.md §9).
 
-    def __init__(self, bus: FlightBus, agent_id: int) -> None:
+    A member's state is published for (step, round) and handed to the co-located members as the message itself
+    (no wire, no Zenoh round trip); a remote state is decoded once for the team, and every member merges that one
+    object, so its validation (cached in the message) runs once per process. receive() offers the states of the
+    round the team is in (start_round), co-located and remote alike.
+    """
+
+    def __init__(self, bus: FlightBus) -> None:
         self.bus = bus
-        self.agent_id = int(agent_id)
+        self.members = tuple(m for m in bus.hosted if m != STATION)
         self.round: tuple[int, int] = (-1, -1)
-        self._states: dict[tuple[int, int], dict[int, bytes]] = {}
+        self._states: dict[tuple[int, int], dict[int, GPStateMessage]] = {}
         self._arrived = threading.Condition()
         self._awaited: frozenset[int] | None = None  # whom wait() waits for; None while nobody waits
         bus.subscribe("gp", self._on_state)
@@ -383,22 +402,28 @@ class ZenohTransport(Transport):
             self._states = {order: states for order, states in self._states.items() if order >= self.round}
 
     def publish(self, message: GPStateMessage) -> None:
-        if message.sender != self.agent_id:
-            raise ValueError(f"transport of agent {self.agent_id} cannot publish a message from agent {message.sender}")
+        """A member's state of this round: to its co-located team mates in memory, to the others over Zenoh."""
+        if message.sender not in self.members:
+            raise ValueError(
+                f"the transport of agents {list(self.members)} cannot publish agent {message.sender}'s state"
+            )
         step, round_index = self.round
         if step < 0:
             raise RuntimeError("call start_round(step, round) before publishing a state")
-        self.bus.put("gp", step, round_index, message.encode())
+        with self._arrived:
+            self._states.setdefault(self.round, {})[message.sender] = message
+        self.bus.put("gp", message.sender, step, round_index, message.encode())
 
-    def receive(self, senders: Iterable[int]) -> list[bytes]:
+    def receive(self, senders: Iterable[int]) -> list[GPStateMessage]:
+        """The states of this round from those of `senders` that have sent one, in the order of `senders`."""
         with self._arrived:
             states = self._states.get(self.round, {})
-            return [states[s] for s in senders if s in states and s != self.agent_id]
+            return [states[s] for s in senders if s in states]
 
     def wait(self, senders: Iterable[int], deadline: float) -> frozenset[int]:
         """Block until every one of `senders` has sent its state of this round or time.monotonic() passes
         `deadline`; returns the senders heard."""
-        wanted = frozenset(senders) - {self.agent_id}
+        wanted = frozenset(senders)
         with self._arrived:
             self._awaited = wanted
             try:
@@ -415,15 +440,20 @@ class ZenohTransport(Transport):
         """Whether every awaited sender's state of this round is in (called holding the condition's lock)."""
         return self._awaited is not None and self._awaited <= self._states.get(self.round, {}).keys()
 
-    def _on_state(self, message: Sealed) -> None:
+    def _on_state(self, sealed: Sealed) -> None:
+        try:
+            message = GPStateMessage.decode(sealed.body)
+        except MessageError as error:
+            self.bus.count_rejection(error.reason)  # sealed by a member, yet no GP state
+            return
+        if message.sender != sealed.sender:
+            self.bus.count_rejection("sender_mismatch")  # a member speaking for another
+            return
         with self._arrived:
-            if message.order < self.round:
+            if sealed.order < self.round:
                 self.bus.count_rejection("late")
                 return
-            if claimed_sender(message.body) not in (None, message.sender):
-                self.bus.count_rejection("sender_mismatch")  # a member speaking for another
-                return
-            self._states.setdefault(message.order, {})[message.sender] = message.body
+            self._states.setdefault(sealed.order, {})[sealed.sender] = message
             if self._all_arrived():  # wake the round once, when it is complete, not at every neighbour's state
                 self._arrived.notify_all()
 
@@ -450,34 +480,41 @@ class RoundRecord:
 
 
 def consensus_rounds(
-    node: GPNode,
+    nodes: Sequence[GPNode],
     transport: ZenohTransport,
     step: int,
     t_ns: int,
-    weights: Mapping[int, float],
+    weights: Mapping[int, Mapping[int, float]],
     rounds: int,
     deadline_s: float,
 ) -> list[RoundRecord]:
-    """`rounds` consensus rounds of policy step `step`: publish the state, wait for the neighbours' states of
-    the round up to deadline_s, merge those that came in ascending sender order (the in-process order), and
-    publish and log the exclusion of the others."""
+    """`rounds` consensus rounds of policy step `step` for a team's `nodes` (one or more, `weights[agent]` each
+    one's row of W): every node publishes its state, the team waits for its neighbours' states of the round up to
+    deadline_s, then each node merges those of its neighbours that came, in ascending sender order (the in-process
+    order), and the exclusion of the others is published and logged, agent by agent. The nodes publish before any
+    merges, so a co-located neighbour's state is that of the round, as a remote one's."""
     records = []
+    awaited = {j for node in nodes for j in weights[node.agent_id]}
     for round_index in range(rounds):
         transport.start_round(step, round_index)
-        node.publish(transport, t_ns)
-        heard = tuple(sorted(transport.wait(weights.keys(), time.monotonic() + deadline_s)))
-        excluded = tuple(sorted(set(weights) - set(heard)))
-        record = RoundRecord(step, round_index, node.agent_id, heard, excluded)
-        if excluded:
-            transport.bus.put("exclusion", step, round_index, json.dumps(record.as_dict()).encode())
-            _log.warning(
-                "agent %d, step %d round %d: no state from %s within %.0f ms: excluded this round",
-                node.agent_id,
-                step,
-                round_index,
-                list(excluded),
-                deadline_s * 1e3,
-            )
-        node.merge(transport.receive(heard), weights)
-        records.append(record)
+        for node in nodes:
+            transport.publish(node.to_message(t_ns))
+        arrived = transport.wait(awaited, time.monotonic() + deadline_s)
+        for node in nodes:
+            row = weights[node.agent_id]
+            heard = tuple(sorted(arrived & row.keys()))
+            excluded = tuple(sorted(row.keys() - arrived))
+            record = RoundRecord(step, round_index, node.agent_id, heard, excluded)
+            if excluded:
+                transport.bus.put("exclusion", node.agent_id, step, round_index, json.dumps(record.as_dict()).encode())
+                _log.warning(
+                    "agent %d, step %d round %d: no state from %s within %.0f ms: excluded this round",
+                    node.agent_id,
+                    step,
+                    round_index,
+                    list(excluded),
+                    deadline_s * 1e3,
+                )
+            node.merge(transport.receive(heard), row)
+            records.append(record)
     return records

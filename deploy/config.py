@@ -244,6 +244,8 @@ class DistributionConfig:
     prefix: str | None = None  # key-expression prefix; default cfswarm/<config name>
     round_deadline_s: float = 0.05  # a consensus round waits this long for the neighbours' states
     reply_deadline_s: float = 0.5  # the station waits this long past the rounds for the agents' actions
+    # `cfswarm dry-run --distributed` groups the vehicles, in order, into teams of this many per agent process
+    agents_per_process: int = 1
 
 
 @dataclass(frozen=True)
@@ -729,6 +731,7 @@ def _distribution(t: _Table, base_dir: Path) -> DistributionConfig | None:
         prefix=t.string("prefix", default=None),
         round_deadline_s=t.number("round_deadline_s", default=0.05, low=0.001, high=10.0),
         reply_deadline_s=t.number("reply_deadline_s", default=0.5, low=0.01, high=10.0),
+        agents_per_process=t.integer("agents_per_process", default=1, low=1, high=10_000),
     )
     t.done()
     if values["mode"] == "zenoh":
@@ -753,7 +756,8 @@ def _distribution(t: _Table, base_dir: Path) -> DistributionConfig | None:
                 values[name] = None
     if values["key_file"] is not None:
         values["key_file"] = str(base_dir / values["key_file"])
-    if any(values[k] is None for k in ("mode", "station", "listen", "round_deadline_s", "reply_deadline_s")):
+    required = ("mode", "station", "listen", "round_deadline_s", "reply_deadline_s", "agents_per_process")
+    if any(values[k] is None for k in required):
         return None
     return DistributionConfig(**values)
 
@@ -817,6 +821,11 @@ def _cross_checks(cfg: FlightConfig, problems: list[str]) -> None:
                     f"each vehicle needs its own {attribute}"
                 )
             seen.setdefault(value, k)
+    if cfg.distribution.agents_per_process > len(cfg.vehicles):
+        problems.append(
+            f"distribution.agents_per_process = {cfg.distribution.agents_per_process}: more than the flight's "
+            f"{len(cfg.vehicles)} vehicles; use at most {len(cfg.vehicles)} (then one process hosts every agent)"
+        )
     ws, safety = cfg.workspace, cfg.safety
     low = (ws.centre_m[0] - ws.half_size_m, ws.centre_m[1] - ws.half_size_m)
     high = (ws.centre_m[0] + ws.half_size_m, ws.centre_m[1] + ws.half_size_m)

@@ -1,4 +1,5 @@
-"""`cfswarm dry-run --distributed`: one `cfswarm agent` process per vehicle on loopback (docs/distribution.md §5).
+"""`cfswarm dry-run --distributed`: `cfswarm agent` processes on loopback, one per team of `[distribution]
+agents_per_process` vehicles (one each by default; docs/distribution.md §5, §9).
 
 The launcher writes, in a private temporary folder, a new flight key and the flight configuration with a loopback
 `[distribution]` section (mode zenoh, the station on a free loopback port, a fresh prefix), starts the agents,
@@ -22,7 +23,7 @@ import socket
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -42,14 +43,22 @@ def free_loopback_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def agent_command(config: Path, name: str) -> list[str]:
+def agent_command(config: Path, names: Sequence[str]) -> list[str]:
     cfswarm = str(Path(sys.executable).with_name("cfswarm"))
-    return [cfswarm, "agent", str(config), "--name", name, "--nice", str(AGENT_NICENESS)]
+    return [cfswarm, "agent", str(config), *(f"--name={name}" for name in names), "--nice", str(AGENT_NICENESS)]
+
+
+def agent_teams(cfg: FlightConfig) -> list[tuple[str, ...]]:
+    """The vehicles' names in order, in teams of [distribution] agents_per_process (the last one may be smaller)."""
+    names = [vehicle.name for vehicle in cfg.vehicles]
+    size = cfg.distribution.agents_per_process
+    return [tuple(names[k : k + size]) for k in range(0, len(names), size)]
 
 
 @contextlib.contextmanager
 def local_agents(cfg: FlightConfig, cwd: Path) -> Iterator[tuple[FlightConfig, dict[str, subprocess.Popen]]]:
-    """(the flight's config with its loopback [distribution] section, the agent processes by vehicle name)."""
+    """(the flight's config with its loopback [distribution] section, the agent processes by their vehicles'
+    names, comma-separated)."""
     folder = Path(tempfile.mkdtemp(prefix="cfswarm-agents-"))  # mode 0700
     processes: dict[str, subprocess.Popen] = {}
     try:
@@ -63,13 +72,14 @@ def local_agents(cfg: FlightConfig, cwd: Path) -> Iterator[tuple[FlightConfig, d
             prefix=f"cfswarm/dry-run-{secrets.token_hex(4)}",
             round_deadline_s=cfg.distribution.round_deadline_s,
             reply_deadline_s=cfg.distribution.reply_deadline_s,
+            agents_per_process=cfg.distribution.agents_per_process,
         )
         flight = dataclasses.replace(cfg, distribution=distribution)
         config = folder / "flight.toml"  # its paths are absolute (config_to_dict keeps them resolved)
         config.write_text(tomli_w.dumps(config_to_dict(flight)))
-        for vehicle in cfg.vehicles:
-            processes[vehicle.name] = subprocess.Popen(
-                agent_command(config, vehicle.name), cwd=cwd, stdout=subprocess.DEVNULL, stderr=None
+        for team in agent_teams(cfg):
+            processes[",".join(team)] = subprocess.Popen(
+                agent_command(config, team), cwd=cwd, stdout=subprocess.DEVNULL, stderr=None
             )
         yield flight, processes
     finally:
@@ -88,8 +98,9 @@ def local_agents(cfg: FlightConfig, cwd: Path) -> Iterator[tuple[FlightConfig, d
 class JoinedAgents:
     """`local_agents` and the station's end of their flight (`distributed_pipeline`), every agent ready, as a context
     for before the virtual lab and the radios start (docs/distribution.md §5). Inside: `cfg`, the flight's config
-    with its loopback [distribution]; `processes`, the agents by vehicle name; `pipeline`, for `fly(pipeline=...)`.
-    Entering raises FlightAborted naming the agents not ready within MESH_WAIT_S, or a policy that cannot fly."""
+    with its loopback [distribution]; `processes`, the agent processes by their vehicles' names (comma-separated);
+    `pipeline`, for `fly(pipeline=...)`. Entering raises FlightAborted naming the agents not ready within
+    MESH_WAIT_S, or a policy that cannot fly."""
 
     def __init__(self, cfg: FlightConfig, cwd: Path):
         self.cfg = cfg

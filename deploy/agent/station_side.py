@@ -47,7 +47,7 @@ class DistributedPipeline(PolicyPipeline):
         self._closed = -1  # the last step whose replies decide() took: a reply to it or an earlier step is late
         self._late: list[AgentReply] = []  # late replies that late_answers() has not handed over yet
         self._awaited: set[int] = set()  # the mission agents whose replies decide() waits for
-        self.bus = FlightBus(settings, STATION, range(self.n))
+        self.bus = FlightBus(settings, (STATION,), range(self.n))
         try:
             self.bus.subscribe("action", self._on_reply)
             self.bus.join()
@@ -88,7 +88,9 @@ class DistributedPipeline(PolicyPipeline):
         with self._arrived:
             self._current, self._awaited = step, wanted
             self._replies = {s: r for s, r in self._replies.items() if s >= step}
-        self.bus.put("pose", step, 0, StepBroadcast(step, inputs.t_ns, readings, graph, inputs.velocities).encode())
+        self.bus.put(
+            "pose", STATION, step, 0, StepBroadcast(step, inputs.t_ns, readings, graph, inputs.velocities).encode()
+        )
         deadline = time.monotonic() + self.step_deadline_s
         with self._arrived:
             while not wanted <= self._replies.get(step, {}).keys():

@@ -1,7 +1,8 @@
-"""`cfswarm agent CONFIG --name cf3`: one vehicle's brain as its own process (docs/distribution.md §5).
+"""`cfswarm agent CONFIG --name cf3 [--name cf4 ...]`: the brains of one or more vehicles as one process, a team of
+agents on one Zenoh session (docs/distribution.md §5, §9).
 
 It joins the flight named by CONFIG's `[distribution]` section (mode = "zenoh"), answers every policy step
-the station publishes with its action, and runs until SIGINT, SIGTERM or SIGHUP, or --duration.
+the station publishes with each member's action, and runs until SIGINT, SIGTERM or SIGHUP, or --duration.
 """
 
 from __future__ import annotations
@@ -17,12 +18,17 @@ from pathlib import Path
 from cfswarm.deploy.commands._arguments import integer
 
 NAME = "agent"
-HELP = "run one vehicle's agent (GP node, consensus rounds, policy copy) of a distributed flight over Zenoh"
+HELP = "run the agents (GP node, consensus rounds, policy) of one or more vehicles of a distributed flight over Zenoh"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", type=Path, help="the flight configuration ([distribution] mode = 'zenoh')")
-    parser.add_argument("--name", required=True, help="the vehicle this agent flies (a [[vehicles]] name)")
+    parser.add_argument(
+        "--name",
+        required=True,
+        action="append",
+        help="a vehicle this process flies (a [[vehicles]] name); repeat it for a team of agents in one process",
+    )
     parser.add_argument(
         "--seed", type=integer(0), default=None, help="the flight's mission seed (default: the config's)"
     )
@@ -40,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     os.nice(args.nice)  # first: the imports and the policy's loading below are most of an agent's start-up CPU
     from cfswarm.consensus.zenoh_transport import DistributionError
-    from cfswarm.deploy.agent.process import Agent
+    from cfswarm.deploy.agent.process import AgentTeam
     from cfswarm.deploy.agent.settings import participant_settings
     from cfswarm.deploy.config import ConfigError, load_config
     from cfswarm.deploy.station.loop import Seeds
@@ -52,11 +58,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"cfswarm agent: {error}", file=sys.stderr)
         return 2
     names = [v.name for v in cfg.vehicles]
-    if args.name not in names:
-        print(
-            f"cfswarm agent: --name {args.name!r} is not a vehicle of {args.config} ({', '.join(names)})",
-            file=sys.stderr,
-        )
+    for name in args.name:
+        if name not in names:
+            print(
+                f"cfswarm agent: --name {name!r} is not a vehicle of {args.config} ({', '.join(names)})",
+                file=sys.stderr,
+            )
+            return 2
+    if len(set(args.name)) != len(args.name):
+        print(f"cfswarm agent: --name {sorted(args.name)}: name each vehicle once", file=sys.stderr)
         return 2
     if cfg.distribution.mode != "zenoh":
         print(
@@ -75,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(1)
-    logging.basicConfig(level=logging.WARNING, format=f"{args.name}: %(levelname)s %(message)s")
+    team = ",".join(args.name)
+    logging.basicConfig(level=logging.WARNING, format=f"{team}: %(levelname)s %(message)s")
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, lambda *_: stop.set())
@@ -83,14 +94,14 @@ def run(args: argparse.Namespace) -> int:
         timer = threading.Timer(args.duration, stop.set)
         timer.daemon = True
         timer.start()
-    agent = Agent(cfg, names.index(args.name), policy, environment, settings, seeds.policy)
+    agents = AgentTeam(cfg, [names.index(name) for name in args.name], policy, environment, settings, seeds.policy)
     try:
-        print(f"agent {args.name} joined {settings.prefix} (listening on {settings.listen[0]})", flush=True)
-        stats = agent.run(stop)
+        print(f"agent {team} joined {settings.prefix} (listening on {settings.listen[0]})", flush=True)
+        stats = agents.run(stop)
     finally:
-        agent.close()
+        agents.close()
     print(
-        f"agent {args.name}: {stats.steps} steps answered, {stats.skipped} skipped, refused {stats.rejected or 'none'}",
+        f"agent {team}: {stats.steps} steps answered, {stats.skipped} skipped, refused {stats.rejected or 'none'}",
         flush=True,
     )
     return 0

@@ -34,8 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--distributed",
         action="store_true",
-        help="one `cfswarm agent` process per vehicle, talking over Zenoh on loopback "
-        "(docs/distribution.md §5); default: every agent inside the station",
+        help="the agents in `cfswarm agent` processes (one per vehicle, or per team of [distribution] "
+        "agents_per_process), talking over Zenoh on loopback (docs/distribution.md §5); default: every agent inside "
+        "the station",
     )
 
 
@@ -76,7 +77,10 @@ def run(args: argparse.Namespace) -> int:
         # A distributed dry-run's agents started, and every one ready (their mesh formed), before the virtual lab
         # (launcher.JoinedAgents): 49 agents starting or meshing beside it starved its NatNet emulator and radios.
         if agents is not None:
-            print(f"{len(agents.processes)} agent processes over Zenoh on loopback ({agents.cfg.distribution.station})")
+            print(
+                f"{len(agents.processes)} agent processes ({agents.cfg.distribution.agents_per_process} agents each at "
+                f"most) over Zenoh on loopback ({agents.cfg.distribution.station})"
+            )
         summary = fly(
             lab_cfg if agents is None else dataclasses.replace(lab_cfg, distribution=agents.cfg.distribution),
             swarm,

@@ -37,15 +37,18 @@ class Flight:
             connect=() if first else (self.hub,),
         )
 
-    def participant(self, me: int, participants) -> FlightBus:
-        bus = FlightBus(self.settings(not self.opened), me, participants)
+    def participant(self, hosted: int | tuple[int, ...], participants) -> FlightBus:
+        """A session hosting one participant, or a team (a tuple of them)."""
+        bus = FlightBus(
+            self.settings(not self.opened), hosted if isinstance(hosted, tuple) else (hosted,), participants
+        )
         self.opened.append(bus)
         return bus
 
     def isolated(self, me: int, participants) -> FlightBus:
         """A participant of this flight on a network of its own: it listens, nobody connects (a partition)."""
         settings = ZenohSettings(prefix=self.prefix, key=self.key, listen=(f"tcp/127.0.0.1:{free_tcp_port()}",))
-        bus = FlightBus(settings, me, participants)
+        bus = FlightBus(settings, (me,), participants)
         self.opened.append(bus)
         return bus
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cfswarm.consensus.zenoh_transport import Sealed, write_flight_key
-from cfswarm.deploy.agent.process import Agent
+from cfswarm.deploy.agent.process import AgentTeam
 from cfswarm.deploy.agent.protocol import AgentReply, StepBroadcast
 from cfswarm.deploy.agent.settings import participant_settings
 from cfswarm.deploy.agent.station_side import DistributedPipeline
@@ -32,7 +32,7 @@ SLOW, HELD_STEP, STEPS = 1, 2, 6
 SKIPPED_STEP = HELD_STEP + 1
 
 
-class HeldAgent(Agent):
+class HeldAgent(AgentTeam):
     """An agent whose reply to HELD_STEP waits until the broadcasts of the next two steps are in: it runs the step's
     rounds on time (its neighbours hear it), but its answer reaches the station after the step's deadline, and it
     is then too far behind for the next step."""
@@ -46,11 +46,11 @@ class HeldAgent(Agent):
         if sealed.step >= SKIPPED_STEP + 1:
             self.caught_up.set()
 
-    def step(self, broadcast: StepBroadcast) -> AgentReply:
-        reply = super().step(broadcast)
+    def step(self, broadcast: StepBroadcast) -> list[AgentReply]:
+        replies = super().step(broadcast)
         if broadcast.step == HELD_STEP:
             assert self.caught_up.wait(30.0), "the station never published the steps after the held one"
-        return reply
+        return replies
 
 
 @pytest.fixture
@@ -79,18 +79,18 @@ def step_inputs(step: int, n: int) -> StepInputs:
     )
 
 
-def start_agents(cfg, seeds: Seeds) -> list[Agent]:
+def start_agents(cfg, seeds: Seeds) -> list[AgentTeam]:
     """Every agent of `cfg` on its own Zenoh session in this process (each waits for the others to join)."""
-    agents: list[Agent | BaseException | None] = [None] * len(cfg.vehicles)
+    agents: list[AgentTeam | BaseException | None] = [None] * len(cfg.vehicles)
 
     def build(i: int) -> None:
         try:
             policy, environment = make_policy(cfg, seeds.policy)
             settings = participant_settings(cfg, station=False)
             if i == SLOW:
-                agents[i] = HeldAgent(cfg, i, policy, environment, settings, seeds.policy)
+                agents[i] = HeldAgent(cfg, [i], policy, environment, settings, seeds.policy)
             else:
-                agents[i] = Agent(cfg, i, policy, environment, settings, seeds.policy)
+                agents[i] = AgentTeam(cfg, [i], policy, environment, settings, seeds.policy)
         except BaseException as error:  # noqa: BLE001 - reported below, on the test's thread
             agents[i] = error
 
@@ -99,7 +99,7 @@ def start_agents(cfg, seeds: Seeds) -> list[Agent]:
         builder.start()
     for builder in builders:
         builder.join(60.0)
-    built = [a for a in agents if isinstance(a, Agent)]
+    built = [a for a in agents if isinstance(a, AgentTeam)]
     if len(built) != len(agents):
         for agent in built:
             agent.close()
@@ -130,7 +130,7 @@ def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(
     policy, environment = make_policy(cfg, seeds.policy)
     station = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
     stop = threading.Event()
-    agents: list[Agent] = []
+    agents: list[AgentTeam] = []
     runners: list[threading.Thread] = []
     plans, late_messages = [], []
 

@@ -31,7 +31,7 @@ def readings(step: int) -> SensorReadings:
 
 def test_a_slow_neighbour_is_excluded_and_the_in_process_stage_reproduces_the_rounds(flight):
     buses = [flight.participant(i, list(range(N)) + [STATION]) for i in range(N)]
-    transports = [ZenohTransport(bus, i) for i, bus in enumerate(buses)]
+    transports = [ZenohTransport(bus) for bus in buses]
     exclusions: list[dict] = []
     buses[0].subscribe("exclusion", lambda sealed: exclusions.append(json.loads(sealed.body)))
     for bus in buses:
@@ -50,7 +50,7 @@ def test_a_slow_neighbour_is_excluded_and_the_in_process_stage_reproduces_the_ro
         fuse_own_reading(nodes[i], readings(step), team_size(graph))
         records.extend(
             consensus_rounds(
-                nodes[i], transports[i], step, step, neighbour_weights(graph, i), GP.consensus_rounds, DEADLINE_S
+                [nodes[i]], transports[i], step, step, {i: neighbour_weights(graph, i)}, GP.consensus_rounds, DEADLINE_S
             )
         )
 
@@ -89,7 +89,7 @@ def test_a_partition_is_survived_within_the_deadline_and_replays(flight):
     ends by its deadline with the other side excluded, and the in-process stage reproduces both sides."""
     participants = list(range(N)) + [STATION]
     buses = [flight.participant(i, participants) for i in range(2)] + [flight.isolated(2, participants)]
-    transports = [ZenohTransport(bus, i) for i, bus in enumerate(buses)]
+    transports = [ZenohTransport(bus) for bus in buses]
     for bus in buses:
         bus.join()
     assert buses[0].wait_for_members([0, 1], 10.0) and not buses[0].wait_for_members([2], 0.5)
@@ -101,7 +101,9 @@ def test_a_partition_is_survived_within_the_deadline_and_replays(flight):
         graph = build_graph(readings(0).positions, np.ones(N, dtype=bool), GP)
         fuse_own_reading(nodes[i], readings(0), team_size(graph))
         records.extend(
-            consensus_rounds(nodes[i], transports[i], 0, 0, neighbour_weights(graph, i), GP.consensus_rounds, 0.3)
+            consensus_rounds(
+                [nodes[i]], transports[i], 0, 0, {i: neighbour_weights(graph, i)}, GP.consensus_rounds, 0.3
+            )
         )
 
     started = time.monotonic()

@@ -65,11 +65,11 @@ def wait_until(condition, timeout_s: float = 10.0) -> bool:
 
 def agents(flight, count: int = 2):
     buses = [flight.participant(i, ROSTER + (STATION,)) for i in range(count)]
-    transports = [ZenohTransport(bus, i) for i, bus in enumerate(buses)]
+    transports = [ZenohTransport(bus) for bus in buses]
     for bus in buses:
         bus.join()
     for bus in buses:
-        assert bus.wait_for_members(range(count), 10.0), f"members seen by {bus.me}: {sorted(bus.members())}"
+        assert bus.wait_for_members(range(count), 10.0), f"members seen by {bus.hosted}: {sorted(bus.members())}"
     return buses, transports
 
 
@@ -128,9 +128,9 @@ def test_gp_states_do_not_go_through_shared_memory(flight):
         for transport in transports:
             transport.start_round(step, 0)
         for i, transport in enumerate(transports):
-            node(i, step).publish(transport, t_ns=step)
+            transport.publish(node(i, step).to_message(step))
         assert transports[0].wait([1], time.monotonic() + 10.0) == {1}
-        assert len(transports[0].receive([1])[0]) > 3072  # over the size Zenoh would move through shared memory
+        assert len(transports[0].receive([1])[0].encode()) > 3072  # over the size Zenoh moves through shared memory
     segments = [line for line in Path("/proc/self/maps").read_text().splitlines() if line.endswith(".zenoh")]
     assert not segments, segments
 
@@ -141,12 +141,11 @@ def test_a_round_delivers_the_neighbours_states_and_they_merge(flight):
     for transport in transports:
         transport.start_round(7, 0)
     for n, transport in zip(nodes, transports):
-        n.publish(transport, t_ns=7)
+        transport.publish(n.to_message(7))
     assert transports[0].wait([1], time.monotonic() + 10.0) == {1}
     payload = transports[0].receive([1])
     assert len(payload) == 1
-    expected = node(1, 2).to_message(7).encode()
-    assert payload[0] == expected
+    assert payload[0].encode() == node(1, 2).to_message(7).encode()
     assert nodes[0].merge(payload, {1: 0.5}) == 1
     assert not buses[0].rejected
 
@@ -161,7 +160,7 @@ def test_a_forged_and_a_replayed_state_never_reach_a_node(flight):
     honest = node(1, 2)
     for transport in transports:
         transport.start_round(3, 0)
-    honest.publish(transports[1], t_ns=3)
+    transports[1].publish(honest.to_message(3))
     assert transports[0].wait([1], time.monotonic() + 10.0) == {1}
     assert wait_until(lambda: captured), "the outsider never saw agent 1's state"
     assert receiver.merge(transports[0].receive([1]), {1: 0.5}) == 1
@@ -190,7 +189,7 @@ def test_a_sealed_state_on_another_senders_key_is_refused(flight):
     transports[0].start_round(2, 0)
     transports[1].start_round(2, 0)
     # a member that speaks for another: agent 1's bus publishing agent 2's state
-    buses[1].put("gp", 2, 0, node(2, 5).to_message(2).encode())
+    buses[1].put("gp", 1, 2, 0, node(2, 5).to_message(2).encode())
     assert wait_until(lambda: buses[0].rejected["sender_mismatch"] == 1), dict(buses[0].rejected)
     assert transports[0].receive([1, 2]) == []
 
@@ -199,10 +198,10 @@ def test_a_state_of_a_closed_round_is_late_and_early_ones_wait(flight):
     buses, transports = agents(flight, 2)
     transports[0].start_round(5, 1)
     transports[1].start_round(5, 0)
-    node(1, 2).publish(transports[1], t_ns=5)
+    transports[1].publish(node(1, 2).to_message(5))
     assert wait_until(lambda: buses[0].rejected["late"] == 1), dict(buses[0].rejected)
     transports[1].start_round(6, 0)
-    node(1, 2).publish(transports[1], t_ns=6)
+    transports[1].publish(node(1, 2).to_message(6))
     assert transports[0].wait([1], time.monotonic() + 0.3) == frozenset()  # still in (5, 1)
     transports[0].start_round(6, 0)
     assert transports[0].wait([1], time.monotonic() + 10.0) == {1}
