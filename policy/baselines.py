@@ -84,6 +84,27 @@ class ClassicalParams:
     shield: ShieldParams = ShieldParams()  # the margins its velocities keep (policy/shield.py)
 
 
+GOAL_FEATURES = 3  # what an actor reads of the controller's plan (GoalPlan.features)
+
+
+@dataclass(frozen=True)
+class GoalPlan:
+    """The controller's decision of one step for the observed rows of T teams: where each agent flies and whether
+    that is a target it tracks (a candidate the assignment gave it) rather than its explore goal."""
+
+    goals: np.ndarray  # (T, R, 2) policy frame
+    tracking: np.ndarray  # (T, R) bool
+    positions: np.ndarray  # (T, R, 2) the rows' own positions
+    batch_shape: tuple[int, ...]
+
+    def features(self) -> np.ndarray:
+        """(..., R, GOAL_FEATURES) float32: the goal relative to the agent (workspace units) and 1.0 when tracking,
+        what a goal-seeing residual actor reads (docs/policy.md §5.3). A row's features are its own plan's."""
+        relative = self.goals - self.positions
+        features = np.concatenate([relative, self.tracking[..., None].astype(relative.dtype)], axis=-1)
+        return features.astype(np.float32).reshape(self.batch_shape + self.goals.shape[-2:-1] + (GOAL_FEATURES,))
+
+
 class ClassicalSearchTrackPolicy:
     """Evidence-map target assignment + exploration + margin-keeping deadbeat control (module doc)."""
 
@@ -106,9 +127,11 @@ class ClassicalSearchTrackPolicy:
     def act(self, observation: Observation, goal_offset: np.ndarray | None = None) -> np.ndarray:
         """Actions (..., N, 2). `goal_offset` (..., N, 2), in workspace units, moves each agent's goal before it is
         flown (a goal residual, policy/residual.py); the moved goal is kept in the workspace. None: the plan's own."""
-        lead = observation.batch_shape
-        n = observation.n_agents
-        mean, std, positions, team, velocities, neighbours, obstacles = _flatten(observation)
+        return self.fly(observation, self.plan(observation), goal_offset)
+
+    def plan(self, observation: Observation) -> GoalPlan:
+        """Every observed agent's goal: its target assignment, or its explore goal (steps 1-3 of the module doc)."""
+        mean, std, positions, team, _, neighbours, _ = _flatten(observation)
         rows = observation.row_indices
         axis = observation.spec.pixel_centres()
         llr = self.log_likelihood_ratio(mean, std, axis)
@@ -120,10 +143,19 @@ class ClassicalSearchTrackPolicy:
         goals = np.stack(
             [self._team_goals(axis, *one, rows) for one in zip(llr_peaks, mean_peaks, explore, team, neighbours)]
         )  # (T, R, 2)
+        return GoalPlan(goals, np.any(goals != explore, axis=-1), positions, observation.batch_shape)
+
+    def fly(self, observation: Observation, plan: GoalPlan, goal_offset: np.ndarray | None = None) -> np.ndarray:
+        """Actions (..., N, 2) that fly the plan's goals, each moved by `goal_offset` (see `act`), keeping the margins."""
+        _, _, positions, team, velocities, neighbours, obstacles = _flatten(observation)
+        goals = plan.goals
         if goal_offset is not None:
             half = observation.spec.half_size
             goals = np.clip(goals + np.reshape(goal_offset, goals.shape), -half, half)
-        return self.steer(positions, velocities, goals, neighbours, obstacles, team).reshape(lead + (n, 2))
+        lead = observation.batch_shape
+        return self.steer(positions, velocities, goals, neighbours, obstacles, team).reshape(
+            lead + (observation.n_agents, 2)
+        )
 
     # -- planning ----------------------------------------------------------------------------
     def log_likelihood_ratio(self, mean: np.ndarray, std: np.ndarray, axis: np.ndarray) -> np.ndarray:

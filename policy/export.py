@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from cfswarm.policy.baselines import GOAL_FEATURES
 from cfswarm.policy.checkpoint import BEST_NAME, CHECKPOINT_NAME, load_checkpoint
 from cfswarm.policy.env import EnvConfig
 from cfswarm.policy.networks import Actor, NetworkConfig
@@ -27,12 +28,19 @@ from cfswarm.policy.residual import ResidualSpec
 FORMAT_NAME = "cfswarm-policy"
 # 2: the sidecar carries the whole training environment (docs/policy.md §2); 3: and a residual actor's base
 # controller (§5), which a version-2 reader would ignore, flying the residual alone; 4: and what the residual acts
-# on (`base.acts_on`, §5.2), which a version-3 reader would ignore, adding a goal offset to the force
-FORMAT_VERSION = 4
-READABLE_VERSIONS = (2, 3, 4)
-INPUT_NAMES = ("image", "velocity")
+# on (`base.acts_on`, §5.2), which a version-3 reader would ignore, adding a goal offset to the force; 5: an actor
+# may read its base's plan, a third model input (`network.goal_input`, §5.3), which a version-4 reader would not feed
+FORMAT_VERSION = 5
+READABLE_VERSIONS = (2, 3, 4, 5)
+INPUT_NAMES = ("image", "velocity")  # every actor's inputs, in the model's order
+GOAL_INPUT_NAME = "goal"  # and a goal-seeing residual actor's third: its base's plan (GoalPlan.features)
 OUTPUT_NAME = "action"
 ONNX_OPSET = 17
+
+
+def input_names(goal_input: bool) -> tuple[str, ...]:
+    """The model's input names, in its order: the one list the exporter, the ONNX check and the runtime use."""
+    return INPUT_NAMES + ((GOAL_INPUT_NAME,) if goal_input else ())
 
 
 def canonical_hash(data: dict[str, Any]) -> str:
@@ -72,6 +80,10 @@ class PolicyMetadata:
     def training_hash(self) -> str:
         return canonical_hash(self.training)
 
+    @property
+    def goal_input(self) -> bool:
+        return bool(self.network.get("goal_input", False))
+
     def to_dict(self, files: dict[str, dict[str, str]]) -> dict[str, Any]:
         h = self.observation.half_size
         physics = self.environment.physics
@@ -85,7 +97,8 @@ class PolicyMetadata:
             "inputs": {
                 "image": ["agents", 3, self.observation.image_size, self.observation.image_size],
                 "velocity": ["agents", self.observation.velocity_dim],
-            },
+            }
+            | ({GOAL_INPUT_NAME: ["agents", GOAL_FEATURES]} if self.goal_input else {}),
             "workspace": {"frame": "policy", "low": [-h, -h], "high": [h, h]},
             "action": {
                 "dim": 2,
@@ -119,7 +132,17 @@ def export_actor(actor: Actor, path: str | Path, metadata: PolicyMetadata) -> Ex
             f"actor was built for {actor.config.in_channels} channels at {actor.config.image_size}px but the "
             f"metadata describes {len(spec.channels)} channels at {spec.image_size}px"
         )
-    example = (torch.zeros(2, len(spec.channels), spec.image_size, spec.image_size), torch.zeros(2, spec.velocity_dim))
+    if metadata.goal_input != actor.config.goal_input or (metadata.goal_input and metadata.base is None):
+        raise ValueError(
+            f"the actor {'reads' if actor.config.goal_input else 'does not read'} a goal input but the metadata's "
+            "network says otherwise, or names no base controller to plan it: pass network=actor.config.to_dict() "
+            "and the residual's base"
+        )
+    example: tuple[torch.Tensor, ...] = (
+        torch.zeros(2, len(spec.channels), spec.image_size, spec.image_size),
+        torch.zeros(2, spec.velocity_dim),
+    ) + ((torch.zeros(2, GOAL_FEATURES),) if actor.config.goal_input else ())
+    names = input_names(actor.config.goal_input)
     was_training = actor.training
     actor.eval()
     try:
@@ -135,9 +158,9 @@ def export_actor(actor: Actor, path: str | Path, metadata: PolicyMetadata) -> Ex
                 actor,
                 example,
                 str(onnx_path),
-                input_names=list(INPUT_NAMES),
+                input_names=list(names),
                 output_names=[OUTPUT_NAME],
-                dynamic_axes={name: {0: "agents"} for name in (*INPUT_NAMES, OUTPUT_NAME)},
+                dynamic_axes={name: {0: "agents"} for name in (*names, OUTPUT_NAME)},
                 opset_version=ONNX_OPSET,
                 dynamo=False,
             )

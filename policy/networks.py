@@ -3,10 +3,11 @@ decentralised actor and the shared centralised critic, and the naive flatten-CNN
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import torch
+from cfswarm.policy.baselines import GOAL_FEATURES
 from torch import nn
 
 CONV_LAYERS = ((32, 4, 2), (64, 3, 2), (64, 2, 1))  # (filters, kernel, stride), no padding
@@ -20,6 +21,12 @@ class NetworkConfig:
     in_channels: int = 3
     encoder: str = "softargmax"  # or "flatten": the naive CNN of the paper's Fig. 6
     conv3_relu: bool = False  # a ReLU would zero negative responses (docs/algorithm.md §10 #21)
+    goal_input: bool = False  # the actor also reads its base controller's plan (GoalPlan.features, docs/policy.md §5.3)
+
+    @property
+    def state_dim(self) -> int:
+        """The per-agent vector the fully connected layers read beside the image features: velocity (and plan)."""
+        return 2 + (GOAL_FEATURES if self.goal_input else 0)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -121,45 +128,52 @@ def _mlp(inputs: int, outputs: int) -> nn.Sequential:
 
 
 class Actor(nn.Module):
-    """Shared decentralised actor: (image (B, 3, H, W), own velocity (B, 2)) -> action (B, 2) in [-1, 1]."""
+    """Shared decentralised actor: (image (B, 3, H, W), own velocity (B, 2)[, plan (B, GOAL_FEATURES)]) -> action
+    (B, 2) in [-1, 1]. The plan input exists only with `goal_input` (a residual actor that sees its base's goal)."""
 
     def __init__(self, config: NetworkConfig = NetworkConfig()):
         super().__init__()
         self.config = config
         self.encoder = Encoder(config)
-        self.mlp = _mlp(FEATURES + 2, 2)
+        self.mlp = _mlp(FEATURES + config.state_dim, 2)
         last = self.mlp[-1]
         assert isinstance(last, nn.Linear)  # _mlp ends with the output layer
         nn.init.uniform_(last.weight, -3e-3, 3e-3)  # as maddpg-pytorch: start near a = 0
         nn.init.uniform_(last.bias, -3e-3, 3e-3)
 
-    def preactivation(self, image: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
+    def preactivation(
+        self, image: torch.Tensor, velocity: torch.Tensor, goal: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """The output before tanh (the trainer regularises its square, docs/algorithm.md §7)."""
-        result: torch.Tensor = self.mlp(torch.cat([self.encoder(image), velocity], dim=-1))
+        if (goal is not None) != self.config.goal_input:
+            raise ValueError(f"this actor {'needs' if self.config.goal_input else 'takes no'} a goal input")
+        state = [velocity] if goal is None else [velocity, goal]
+        result: torch.Tensor = self.mlp(torch.cat([self.encoder(image), *state], dim=-1))
         return result
 
-    def forward(self, image: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.preactivation(image, velocity))
+    def forward(self, image: torch.Tensor, velocity: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.tanh(self.preactivation(image, velocity, goal))
 
 
 class Critic(nn.Module):
-    """Shared centralised critic: the N images stacked on channels (B, 3N, H, W), all velocities
-    (B, 2N) and all actions (B, 2N) -> Q (B, 1). `encode` once, `head` per action (docs/algorithm.md §7)."""
+    """Shared centralised critic: the N images stacked on channels (B, 3N, H, W), all agents' state vectors
+    (B, state_dim * N: velocities, and plans with `goal_input`) and all actions (B, 2N) -> Q (B, 1). `encode` once,
+    `head` per action (docs/algorithm.md §7)."""
 
     def __init__(self, n_agents: int, config: NetworkConfig = NetworkConfig()):
         super().__init__()
         self.n_agents = n_agents
-        self.config = NetworkConfig(config.image_size, config.in_channels * n_agents, config.encoder, config.conv3_relu)
+        self.config = replace(config, in_channels=config.in_channels * n_agents)
         self.encoder = Encoder(self.config)
-        self.mlp = _mlp(FEATURES + 4 * n_agents, 1)
+        self.mlp = _mlp(FEATURES + (config.state_dim + 2) * n_agents, 1)
 
     def encode(self, images: torch.Tensor) -> torch.Tensor:
         result: torch.Tensor = self.encoder(images)
         return result
 
-    def head(self, features: torch.Tensor, velocities: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        result: torch.Tensor = self.mlp(torch.cat([features, velocities, actions], dim=-1))
+    def head(self, features: torch.Tensor, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        result: torch.Tensor = self.mlp(torch.cat([features, states, actions], dim=-1))
         return result
 
-    def forward(self, images: torch.Tensor, velocities: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return self.head(self.encode(images), velocities, actions)
+    def forward(self, images: torch.Tensor, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(images), states, actions)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
-from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
+from cfswarm.policy.baselines import ClassicalSearchTrackPolicy, GoalPlan
 from cfswarm.policy.observation import Observation
 from cfswarm.policy.physics import PhysicsParams
 
@@ -89,22 +89,26 @@ class ResidualSpec:
 
 
 class ResidualActions:
-    """A residual on a base controller's force or goal, on one observation (the runtime's and the trainer's)."""
+    """A residual on a base controller's force or goal, on one observation (the runtime's and the trainer's). The
+    base plans once a step (`plan`): a goal-seeing actor reads that plan (GoalPlan.features) and the forces fly it."""
 
     def __init__(self, spec: ResidualSpec, sigma_n: float, physics: PhysicsParams):
         self.spec = spec
         self.base = spec.base_policy(sigma_n, physics)
 
-    def __call__(self, observation: Observation, residual: np.ndarray) -> np.ndarray:
-        """The forces of the policy whose actor output is `residual` (..., N, 2) in [-1, 1]."""
+    def plan(self, observation: Observation) -> GoalPlan:
+        return self.base.plan(observation)
+
+    def __call__(self, observation: Observation, residual: np.ndarray, plan: GoalPlan) -> np.ndarray:
+        """The forces of the policy whose actor output is `residual` (..., N, 2) in [-1, 1], on the base's plan."""
         if self.spec.acts_on == "goal":
-            return self.forces(observation, residual)
-        result: np.ndarray = compose(self.base.act(observation), residual, self.spec.scale)
+            return self.forces(observation, residual, plan)
+        result: np.ndarray = compose(self.base.fly(observation, plan), residual, self.spec.scale)
         return result
 
-    def forces(self, observation: Observation, decision: np.ndarray) -> np.ndarray:
+    def forces(self, observation: Observation, decision: np.ndarray, plan: GoalPlan) -> np.ndarray:
         """The forces that carry out a decision (`ResidualSpec.decision`): an action residual's decision is the
         force itself; a goal residual's is the goal offset in units of `scale`, flown by the base's steering."""
         if self.spec.acts_on == "action":
             return decision
-        return self.base.act(observation, goal_offset=self.spec.scale * decision)
+        return self.base.fly(observation, plan, goal_offset=self.spec.scale * decision)

@@ -17,19 +17,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from cfswarm.policy.baselines import GOAL_FEATURES, GoalPlan
 from cfswarm.policy.export import (
     FORMAT_NAME,
-    INPUT_NAMES,
     OUTPUT_NAME,
     READABLE_VERSIONS,
     file_sha256,
+    input_names,
     sidecar_path,
 )
 from cfswarm.policy.env import EnvConfig
 from cfswarm.policy.observation import Observation, ObservationSpec
 from cfswarm.policy.residual import ResidualActions, ResidualSpec
 
-ActorFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (image, velocity) batches -> actions
+ActorFunction = Callable[..., np.ndarray]  # (image, velocity[, goal]) batches, in input_names' order -> actions
 
 BACKENDS = ("torchscript", "onnx")
 ACTION_DIM = 2
@@ -65,7 +66,7 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     missing = [key for key in _REQUIRED_KEYS if key not in data]
     if missing:
         raise PolicyFileError(f"{sidecar}: policy metadata lacks {', '.join(missing)}; re-export the actor")
-    for key in ("environment", "observation", "action", "files", "base"):
+    for key in ("environment", "observation", "action", "files", "base", "network"):
         if key in data and not isinstance(data[key], dict):
             raise PolicyFileError(f"{sidecar}: '{key}' is {type(data[key]).__name__}, not a table; re-export the actor")
     return data
@@ -123,6 +124,7 @@ class ExportedPolicy:
                     "the sidecar was edited: restore the one written by export, or re-export the actor"
                 )
         self.residual = self._residual(sensor_sigma_n)
+        self.goal_input = self._goal_input()
         if self.residual is not None:
             spec = self.residual.spec
             self.name = (
@@ -149,6 +151,16 @@ class ExportedPolicy:
         sigma_n = self.environment.gp.sigma_n if sensor_sigma_n is None else sensor_sigma_n
         return ResidualActions(spec, sigma_n, self.environment.physics)
 
+    def _goal_input(self) -> bool:
+        """Whether the model reads its base's plan as a third input (format 5, docs/policy.md §5.3)."""
+        value = self.metadata.get("network", {}).get("goal_input", False)
+        if not isinstance(value, bool) or (value and self.residual is None):
+            raise PolicyFileError(
+                f"{self.path}.json: network.goal_input is {value!r}; it is true or false, and true only for a "
+                "residual actor (its 'base' plans the goal): restore the sidecar written by export, or re-export"
+            )
+        return value
+
     def _positive_number(self, key: str, meaning: str) -> float:
         """metadata["action"][key] as a finite positive float, or a PolicyFileError naming file and key."""
         action = self.metadata["action"]
@@ -167,9 +179,10 @@ class ExportedPolicy:
         than failing every step of a flight."""
         size, agents = self.spec.image_size, 3
         image = np.zeros((agents, len(self.spec.channels), size, size), dtype=np.float32)
-        velocity = np.zeros((agents, self.spec.velocity_dim), dtype=np.float32)
+        inputs = [image, np.zeros((agents, self.spec.velocity_dim), dtype=np.float32)]
+        inputs += [np.zeros((agents, GOAL_FEATURES), dtype=np.float32)] if self.goal_input else []
         try:
-            outputs = [np.asarray(self._run(image, velocity)) for _ in range(2)]
+            outputs = [np.asarray(self._run(*inputs)) for _ in range(2)]
         except Exception as error:  # noqa: BLE001 - torch and onnxruntime raise their own types
             raise PolicyFileError(
                 f"{self.path}: the model does not accept the inputs its metadata describes "
@@ -192,7 +205,7 @@ class ExportedPolicy:
                 f"(altered, truncated or from another export); use the three files of one export together"
             )
         if self.backend == "onnx":
-            return self._load_onnx(model_path)
+            return self._load_onnx(model_path, input_names(self.goal_input))
         return self._load_torchscript(model_path)
 
     @staticmethod
@@ -208,15 +221,15 @@ class ExportedPolicy:
         except Exception as error:  # noqa: BLE001 - torch raises RuntimeError, ValueError, ... by damage
             raise PolicyFileError(f"{model_path}: not a TorchScript module ({error.__class__.__name__})") from None
 
-        def run(image: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        def run(*inputs: np.ndarray) -> np.ndarray:
             with torch.no_grad():
-                result: np.ndarray = module(torch.from_numpy(image), torch.from_numpy(velocity)).numpy()
+                result: np.ndarray = module(*(torch.from_numpy(array) for array in inputs)).numpy()
                 return result
 
         return run
 
     @staticmethod
-    def _load_onnx(model_path: Path) -> ActorFunction:
+    def _load_onnx(model_path: Path, expected: tuple[str, ...]) -> ActorFunction:
         try:
             import onnxruntime
         except ImportError:
@@ -226,11 +239,11 @@ class ExportedPolicy:
         except Exception as error:  # noqa: BLE001 - onnxruntime raises its own exception types
             raise PolicyFileError(f"{model_path}: not an ONNX model ({error.__class__.__name__})") from None
         names = tuple(i.name for i in session.get_inputs())
-        if names != INPUT_NAMES:
-            raise PolicyFileError(f"{model_path}: ONNX inputs are {names}, a policy has {INPUT_NAMES}")
+        if names != expected:
+            raise PolicyFileError(f"{model_path}: ONNX inputs are {names}, this policy's sidecar describes {expected}")
 
-        def run(image: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-            result: np.ndarray = session.run([OUTPUT_NAME], {"image": image, "velocity": velocity})[0]
+        def run(*inputs: np.ndarray) -> np.ndarray:
+            result: np.ndarray = session.run([OUTPUT_NAME], dict(zip(expected, inputs, strict=True)))[0]
             return result
 
         return run
@@ -252,12 +265,16 @@ class ExportedPolicy:
         """The actor is deterministic and stateless."""
 
     def act(self, observation: Observation) -> np.ndarray:
-        """(..., N, 3, H, W) images and (..., N, 2) velocities -> (..., N, 2) actions in [-1, 1]."""
-        output = self.model_output(observation)
-        return output if self.residual is None else self.residual(observation, output)
+        """(..., N, 3, H, W) images and (..., N, 2) velocities -> (..., N, 2) actions in [-1, 1]. A residual actor's
+        base plans once; a goal-seeing model reads that plan, and the base flies it with the model's output."""
+        if self.residual is None:
+            return self.model_output(observation)
+        plan = self.residual.plan(observation)
+        return self.residual(observation, self.model_output(observation, plan), plan)
 
-    def model_output(self, observation: Observation) -> np.ndarray:
-        """The model's own output (..., N, 2) in [-1, 1]: the action, or a residual actor's residual."""
+    def model_output(self, observation: Observation, plan: GoalPlan | None = None) -> np.ndarray:
+        """The model's own output (..., N, 2) in [-1, 1]: the action, or a residual actor's residual. A goal-seeing
+        model reads `plan` (its base's plan of this observation; planned here when not given)."""
         self.check_compatible(observation.spec)
         images = np.asarray(observation.images, dtype=np.float32)
         size = self.spec.image_size
@@ -268,12 +285,15 @@ class ExportedPolicy:
         lead = images.shape[:-3]
         flat_images = np.ascontiguousarray(images.reshape((-1,) + images.shape[-3:]))
         velocities = np.ascontiguousarray(np.asarray(observation.velocities, dtype=np.float32).reshape(-1, 2))
+        inputs = [flat_images, velocities]
+        if self.goal_input:
+            assert self.residual is not None  # _goal_input refuses a goal input without a base
+            plan = self.residual.plan(observation) if plan is None else plan
+            inputs.append(np.ascontiguousarray(plan.features().reshape(-1, GOAL_FEATURES)))
         if self.row_by_row:
-            actions = np.concatenate(
-                [self._run(flat_images[k : k + 1], velocities[k : k + 1]) for k in range(len(velocities))]
-            )
+            actions = np.concatenate([self._run(*(x[k : k + 1] for x in inputs)) for k in range(len(velocities))])
         else:
-            actions = self._run(flat_images, velocities)
+            actions = self._run(*inputs)
         result: np.ndarray = np.clip(actions.astype(np.float64), -1.0, 1.0).reshape(lead + (2,))
         return result
 

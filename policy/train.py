@@ -43,7 +43,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
+from cfswarm.policy.baselines import GOAL_FEATURES, ClassicalSearchTrackPolicy, GoalPlan
 from cfswarm.policy.env import BatchedTargetSearchEnv, EnvConfig, GPParams, StepResult, observed
 from cfswarm.policy.evaluate import run_episodes
 from cfswarm.policy.checkpoint import BEST_NAME, CHECKPOINT_FORMAT, CHECKPOINT_NAME, load_checkpoint, save_atomically
@@ -95,6 +95,7 @@ class TrainConfig:
     residual_scale: float = 0.0  # > 0: the actor is a residual of this range on the demonstrator (module doc)
     residual_on: str = "action"  # what the residual changes: "action" (the force) or "goal" (policy/residual.py)
     critic_only_updates: int = 0  # the first updates train the critic alone (the actor waits for a usable Q)
+    goal_input: bool = False  # the residual actor (and the critic) read the base's plan, GoalPlan.features (§5.3)
     eval_every: int = 20_000  # transitions between evaluations (deterministic policy)
     eval_episodes: int = 20
     checkpoint_every: int = 50_000
@@ -130,6 +131,8 @@ class TrainConfig:
             self.residual_spec()  # a ValueError names a bad range or target
         elif self.residual_on != "action":
             raise ValueError(f"residual_on = {self.residual_on!r} needs residual_scale > 0 (the residual's range)")
+        if self.goal_input and not self.residual_scale:
+            raise ValueError("goal_input needs residual_scale > 0: the goal is the base controller's plan")
         if not 1 <= self.n_step < self.episode_length:
             raise ValueError(f"n_step {self.n_step} must lie in [1, episode_length = {self.episode_length})")
         if self.critic_only_updates < 0:
@@ -159,7 +162,7 @@ class TrainConfig:
         return EnvConfig.from_dict(base)
 
     def network_config(self) -> NetworkConfig:
-        return NetworkConfig(image_size=self.image_size, encoder=self.encoder)
+        return NetworkConfig(image_size=self.image_size, encoder=self.encoder, goal_input=self.goal_input)
 
     def residual_spec(self) -> ResidualSpec | None:
         """The base controller and range of a residual actor (exported in its sidecar); None for a plain actor."""
@@ -241,16 +244,21 @@ class ReplayBuffer:
         self.velocities = np.zeros(shape + (n_agents, 2), dtype=np.float32)
         self.actions = np.zeros(shape + (n_agents, 2), dtype=np.float32)
         self.demo_actions = np.zeros(shape + (n_agents, 2), dtype=np.float32)
+        self.goals = np.zeros(shape + (n_agents, GOAL_FEATURES), dtype=np.float32)  # the base's plan (goal_input)
         self.rewards = np.zeros(shape, dtype=np.float32)
         self.has_action = np.zeros(self.rows, dtype=bool)
         self.written = 0  # rows written in total (the write pointer is written % rows)
 
-    def add_observation(self, observation: Observation, demo_actions: np.ndarray | None = None) -> int:
+    def add_observation(
+        self, observation: Observation, demo_actions: np.ndarray | None = None, goals: np.ndarray | None = None
+    ) -> int:
         row = self.written % self.rows
         self.images[row] = observation.images
         self.velocities[row] = observation.velocities
         if demo_actions is not None:
             self.demo_actions[row] = demo_actions
+        if goals is not None:
+            self.goals[row] = goals
         self.has_action[row] = False
         self.written += 1
         return row
@@ -286,12 +294,14 @@ class ReplayBuffer:
             "rewards": returns.astype(np.float32),
             "discounts": discounts.astype(np.float32),
             "demo_actions": self.demo_actions[rows, streams],
+            "goals": self.goals[rows, streams],
             "next_images": self.images[following, streams],
             "next_velocities": self.velocities[following, streams],
             "next_demo_actions": self.demo_actions[following, streams],
+            "next_goals": self.goals[following, streams],
         }
 
-    ARRAYS = ("images", "velocities", "actions", "demo_actions", "rewards", "has_action")
+    ARRAYS = ("images", "velocities", "actions", "demo_actions", "goals", "rewards", "has_action")
 
     def state_dict(self) -> dict[str, Any]:
         """Tensors and an int: what `torch.load(weights_only=True)` reads back (docs/policy.md §1)."""
@@ -383,6 +393,15 @@ def update(
     residual = config.residual_spec()
     velocities, actions, next_velocities = batch["velocities"], batch["actions"], batch["next_velocities"]
     b, n = actions.shape[:2]
+    # the base's plan, per agent (B*N, GOAL_FEATURES), that a goal-seeing actor reads; None for the others
+    goals, next_goals = (
+        (batch["goals"].flatten(0, 1), batch["next_goals"].flatten(0, 1)) if config.goal_input else (None, None)
+    )
+
+    def states(velocities: torch.Tensor, goals: torch.Tensor | None) -> torch.Tensor:
+        """(B, N * state_dim): every agent's velocity (and plan), agent by agent, as the critic reads them."""
+        per_agent = velocities if goals is None else torch.cat([velocities, goals.reshape(b, n, -1)], dim=-1)
+        return per_agent.flatten(1)
 
     # The buffer's float16 images, cast once to the compute dtype by way of float32 (torch's direct
     # float16 -> bfloat16 cast is not vectorised on the CPU, docs/policy.md §4), then each layout made from
@@ -404,12 +423,15 @@ def update(
     # phase: autocast casts each weight once per region.)
     with autocast:
         with torch.no_grad():
-            next_actions = learner.actor_target(next_agent_images, next_velocities.flatten(0, 1)).reshape(b, n, 2)
+            next_actions = learner.actor_target(next_agent_images, next_velocities.flatten(0, 1), next_goals)
+            next_actions = next_actions.reshape(b, n, 2)
             if residual is not None:
                 next_actions = residual.decision(batch["next_demo_actions"], next_actions.float())
-            next_q = learner.critic_target(next_team_images, next_velocities.flatten(1), next_actions.flatten(1))
+            next_q = learner.critic_target(
+                next_team_images, states(next_velocities, next_goals), next_actions.flatten(1)
+            )
             target = batch["rewards"][:, None] + batch["discounts"][:, None] * next_q.float()
-        q = learner.critic(team_images, velocities.flatten(1), actions.flatten(1)).float()
+        q = learner.critic(team_images, states(velocities, goals), actions.flatten(1)).float()
     critic_loss = F.mse_loss(q, target)
     descend(learner.critic_optimizer, critic_loss, learner.critic, config.grad_clip)
     losses = {"critic_loss": critic_loss.item(), "q_mean": q.mean().item()}
@@ -422,12 +444,12 @@ def update(
     with autocast:
         with torch.no_grad():
             critic_features = learner.critic.encode(team_images)
-        pre = learner.actor.preactivation(agent_images, velocities.flatten(0, 1)).float().reshape(b, n, 2)
+        pre = learner.actor.preactivation(agent_images, velocities.flatten(0, 1), goals).float().reshape(b, n, 2)
         own = torch.tanh(pre)
         if residual is not None:
             own = residual.decision(batch["demo_actions"], own)
         joint = replace_each_agent(actions, own).reshape(n * b, n * 2)
-        q_own = learner.critic.head(critic_features.repeat(n, 1), velocities.flatten(1).repeat(n, 1), joint)
+        q_own = learner.critic.head(critic_features.repeat(n, 1), states(velocities, goals).repeat(n, 1), joint)
         q_own = q_own.float().reshape(n, b, 1)
     regulariser = config.actor_regulariser * (pre**2).mean()
     if imitation_weight > 0.0:
@@ -463,16 +485,24 @@ class ActorPolicy:
         """Deterministic and stateless."""
 
     def act(self, observation: Observation) -> np.ndarray:
-        output = self.output(observation)
-        return output if self.residual is None else self.residual(observation, output)
+        if self.residual is None:
+            return self.output(observation)
+        plan = self.residual.plan(observation)
+        return self.residual(observation, self.output(observation, self.goal_input(plan)), plan)
+
+    def goal_input(self, plan: GoalPlan | None) -> np.ndarray | None:
+        """What the actor reads of its base's plan (GoalPlan.features); None for an actor without the goal input."""
+        return plan.features() if self.actor.config.goal_input and plan is not None else None
 
     @torch.no_grad()
-    def output(self, observation: Observation) -> np.ndarray:
-        """The actor network's own output in [-1, 1] (the action, or the residual in residual mode)."""
+    def output(self, observation: Observation, goals: np.ndarray | None = None) -> np.ndarray:
+        """The actor network's own output in [-1, 1] (the action, or the residual in residual mode); `goals`
+        (..., N, GOAL_FEATURES) is the goal_input of an actor that reads its base's plan."""
         images = torch.as_tensor(observation.images, device=self.device)
         velocities = torch.as_tensor(observation.velocities, dtype=torch.float32, device=self.device)
         lead = images.shape[:-3]
-        out = self.actor(images.reshape((-1,) + images.shape[-3:]), velocities.reshape(-1, 2))
+        plan = None if goals is None else torch.as_tensor(goals, device=self.device).reshape(-1, GOAL_FEATURES)
+        out = self.actor(images.reshape((-1,) + images.shape[-3:]), velocities.reshape(-1, 2), plan)
         result: np.ndarray = out.reshape(lead + (2,)).cpu().numpy().astype(np.float64)
         return result
 
@@ -554,26 +584,36 @@ def collect_step(
     demonstrator: ClassicalSearchTrackPolicy | None,
     rng: np.random.Generator,
 ) -> StepResult:
-    """One batched step of experience: store the observation and its label (guided mode), decide, fly the
-    decision (a goal residual's through its base controller), store the decision and the reward that followed."""
-    demo = label(config, demonstrator, observation)
-    row = buffer.add_observation(observation, demo)
-    actions = behaviour_actions(config, step, observation, actor, demo, rng)
-    result = env.step(actions if actor.residual is None else actor.residual.forces(observation, actions))
+    """One batched step of experience: store the observation, its label (guided mode) and the base's plan (residual
+    mode, planned once a step), decide, fly the decision (a residual's on that plan), store the decision and the
+    reward that followed."""
+    plan = None if demonstrator is None else demonstrator.plan(observation)  # the residual base's plan too
+    demo = label(config, demonstrator, observation, plan)
+    goals = actor.goal_input(plan)
+    row = buffer.add_observation(observation, demo, goals)
+    actions = behaviour_actions(config, step, observation, actor, demo, goals, rng)
+    if actor.residual is not None:
+        assert plan is not None  # a residual run has its base as demonstrator (TrainConfig)
+        result = env.step(actor.residual.forces(observation, actions, plan))
+    else:
+        result = env.step(actions)
     buffer.add_action(row, actions, result.reward)
     return result
 
 
 def label(
-    config: TrainConfig, demonstrator: ClassicalSearchTrackPolicy | None, observation: Observation
+    config: TrainConfig,
+    demonstrator: ClassicalSearchTrackPolicy | None,
+    observation: Observation,
+    plan: GoalPlan | None,
 ) -> np.ndarray | None:
-    """The demonstrator's decision for a state (guided and residual modes), None without one: its action, or for
-    a goal residual the zero offset (its own goal; ResidualActions.forces flies it)."""
-    if demonstrator is None:
+    """The demonstrator's decision for a state (guided and residual modes) from its `plan` of it, None without one:
+    its action, or for a goal residual the zero offset (its own goal; ResidualActions.forces flies it)."""
+    if demonstrator is None or plan is None:
         return None
     if config.residual_on == "goal":
         return np.zeros(observation.positions.shape, dtype=np.float32)
-    return demonstrator.act(observation).astype(np.float32)
+    return demonstrator.fly(observation, plan).astype(np.float32)
 
 
 def behaviour_actions(
@@ -582,6 +622,7 @@ def behaviour_actions(
     observation: Observation,
     actor: ActorPolicy,
     demo: np.ndarray | None,
+    goals: np.ndarray | None,
     rng: np.random.Generator,
 ) -> np.ndarray:
     """The actions (the decisions the critic learns, ResidualSpec.decision) that collect experience. Warm-up:
@@ -594,7 +635,7 @@ def behaviour_actions(
         actions = demo.copy()
     else:
         if actor.residual is not None and demo is not None:
-            actions = actor.residual.spec.decision(demo.astype(np.float64), actor.output(observation))
+            actions = actor.residual.spec.decision(demo.astype(np.float64), actor.output(observation, goals))
         else:
             actions = actor.act(observation)
         if demo is not None:
@@ -662,7 +703,10 @@ def train(
                         losses = update(learner, batch, config, demo_weight(config, run.step), train_actor)
                         run.updates += 1
                 bar.advance(run.step)
-            buffer.add_observation(observation, label(config, demonstrator, observation))  # a successor only
+            plan = None if demonstrator is None else demonstrator.plan(observation)
+            buffer.add_observation(  # a successor only
+                observation, label(config, demonstrator, observation, plan), policy.goal_input(plan)
+            )
             run.episodes += config.n_envs
 
             record = {

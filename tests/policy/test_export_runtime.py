@@ -54,7 +54,7 @@ def test_torchscript_and_onnx_equal_eager_torch(exported):
 def test_metadata_sidecar_describes_the_contract(exported):
     _, files, _ = exported
     data = json.loads(files.metadata.read_text())
-    assert data["format"] == "cfswarm-policy" and data["format_version"] == 4 and "base" not in data
+    assert data["format"] == "cfswarm-policy" and data["format_version"] == 5 and "base" not in data
     assert data["observation"]["image_size"] == SIZE and data["observation"]["channels"][2] == "agent_centric"
     assert data["action"]["scale"] == 0.5 and data["workspace"]["low"] == [-1.0, -1.0]
     assert len(data["training_hash"]) == 64

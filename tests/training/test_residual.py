@@ -8,16 +8,19 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import onnx
 import pytest
 import torch
 
-from cfswarm.policy.baselines import ClassicalSearchTrackPolicy
+from cfswarm.policy.baselines import GOAL_FEATURES, ClassicalSearchTrackPolicy
 from cfswarm.policy.checkpoint import CHECKPOINT_NAME
 from cfswarm.policy.env import BatchedTargetSearchEnv
 from cfswarm.policy.export import PolicyMetadata, export_actor, export_checkpoint
+from cfswarm.policy.networks import Actor
 from cfswarm.policy.residual import ResidualSpec, compose
 from cfswarm.policy.runtime import PolicyFileError, load_policy
 from cfswarm.policy.train import Learner, actor_policy, train, update
+from tests.distributed.test_rows import observe, row_selections, team_inputs
 from tests.training.tiny_config import TINY
 
 RESIDUAL = replace(
@@ -30,6 +33,7 @@ RESIDUAL = replace(
     critic_only_updates=2,
 )
 GOAL = replace(RESIDUAL, residual_on="goal")  # the same run with the residual on the controller's goal
+SEEING = replace(GOAL, goal_input=True)  # and with the actor reading that goal (docs/policy.md §5.3)
 CPU = torch.device("cpu")
 
 
@@ -66,7 +70,7 @@ def test_the_critic_learns_the_total_force_of_an_action_residual_and_the_offset_
     assert GOAL.residual_spec().decision(label, output) is output
 
 
-@pytest.mark.parametrize("config", [RESIDUAL, GOAL], ids=["action", "goal"])
+@pytest.mark.parametrize("config", [RESIDUAL, GOAL, SEEING], ids=["action", "goal", "goal-seeing"])
 def test_a_zero_residual_acts_exactly_as_the_classical_controller_in_training_and_exported(tmp_path, config):
     torch.manual_seed(0)
     learner = Learner.create(config, 3, CPU)
@@ -75,7 +79,7 @@ def test_a_zero_residual_acts_exactly_as_the_classical_controller_in_training_an
     classical = ClassicalSearchTrackPolicy.for_environment(config.sigma_n, physics).act(observation)
     assert np.abs(classical).max() > 0.1  # the controller does something here
     assert np.array_equal(actor_policy(config, learner.actor, CPU).act(observation), classical)
-    metadata = PolicyMetadata(config.env_config(), base=config.residual_spec())
+    metadata = PolicyMetadata(config.env_config(), network=learner.actor.config.to_dict(), base=config.residual_spec())
     files = export_actor(learner.actor, tmp_path / "residual", metadata)
     for backend in ("torchscript", "onnx"):
         assert np.array_equal(load_policy(files.metadata, backend=backend).act(observation), classical), backend
@@ -120,7 +124,7 @@ def test_a_residual_run_exports_a_policy_naming_its_base_that_stays_within_its_r
     files = export_checkpoint(tmp_path / "run" / CHECKPOINT_NAME, tmp_path / "policy")
     sidecar = json.loads(files.metadata.read_text())
     assert sidecar["base"]["controller"] == "classical" and sidecar["base"]["scale"] == 0.3
-    assert sidecar["base"]["acts_on"] == "action" and sidecar["format_version"] == 4
+    assert sidecar["base"]["acts_on"] == "action" and sidecar["format_version"] == 5
     policy = load_policy(files.metadata, expected=RESIDUAL.env_config().observation_spec)
     assert "residual on classical" in policy.name
     observation = observation_after_a_step(RESIDUAL, seed=4)
@@ -181,3 +185,75 @@ def test_a_sidecar_with_a_bad_base_is_refused(tmp_path, base, message):
     files.metadata.write_text(json.dumps(data))
     with pytest.raises(PolicyFileError, match=message):
         load_policy(files.metadata)
+
+
+def test_the_plan_a_goal_seeing_actor_reads_is_the_goal_the_controller_flies_relative_to_the_agent():
+    observation = observation_after_a_step(SEEING)
+    classical = ClassicalSearchTrackPolicy.for_environment(SEEING.sigma_n, SEEING.env_config().physics)
+    plan = classical.plan(observation)
+    features = plan.features()
+    assert features.shape == (4, 3, GOAL_FEATURES) and features.dtype == np.float32
+    assert np.allclose(features[..., :2], plan.goals.reshape(4, 3, 2) - observation.positions, atol=1e-6)
+    assert set(np.unique(features[..., 2])) <= {0.0, 1.0}
+    assert np.array_equal(classical.fly(observation, plan), classical.act(observation))
+
+
+def test_a_goal_seeing_run_exports_a_third_input_that_its_model_reads_in_every_backend(tmp_path):
+    run = train(SEEING, tmp_path / "run", progress=False)
+    assert run.updates > SEEING.critic_only_updates
+    saved = torch.load(tmp_path / "run" / CHECKPOINT_NAME, weights_only=True)
+    stored = saved["buffer"]["goals"].numpy()
+    assert np.abs(stored[..., :2]).max() > 0.0  # the plans were stored with the observations
+    files = export_checkpoint(tmp_path / "run" / CHECKPOINT_NAME, tmp_path / "policy")
+    sidecar = json.loads(files.metadata.read_text())
+    assert sidecar["format_version"] == 5 and sidecar["network"]["goal_input"] is True
+    assert sidecar["inputs"]["goal"] == ["agents", GOAL_FEATURES]
+    assert [i.name for i in onnx.load(str(files.onnx)).graph.input] == ["image", "velocity", "goal"]
+    observation = observation_after_a_step(SEEING, seed=4)
+    classical = ClassicalSearchTrackPolicy.for_environment(SEEING.sigma_n, SEEING.env_config().physics)
+    plan = classical.plan(observation)
+    for backend in ("torchscript", "onnx"):
+        policy = load_policy(files.metadata, expected=SEEING.env_config().observation_spec, backend=backend)
+        offset = SEEING.residual_scale * policy.model_output(observation)
+        assert np.array_equal(policy.act(observation), classical.act(observation, goal_offset=offset)), backend
+        moved = replace(plan, goals=plan.goals + 0.5)  # another goal, the same images and velocities
+        assert not np.array_equal(policy.model_output(observation, moved), policy.model_output(observation)), backend
+
+
+def test_a_goal_seeing_actor_flown_row_by_row_gives_each_row_its_bits_alone(tmp_path):
+    """A distributed agent plans and runs the model for its own row (docs/distribution.md §8): its plan input is
+    its own plan's, so its action is the in-process batch's row, bit for bit."""
+    torch.manual_seed(1)
+    config = replace(SEEING, image_size=32)
+    actor = Actor(config.network_config())  # random weights: the output and the plan input both matter
+    metadata = PolicyMetadata(config.env_config(), network=actor.config.to_dict(), base=config.residual_spec())
+    files = export_actor(actor, tmp_path / "seeing", metadata)
+    policy = load_policy(files.metadata, row_by_row=True)
+    n = 12
+    inputs = team_inputs(n, seed=5)
+    whole = policy.act(observe(inputs, None))
+    assert np.all(np.isfinite(whole)) and np.any(whole != 0.0)
+    for rows in row_selections(n, seed=6):
+        assert policy.act(observe(inputs, rows)).tobytes() == whole[list(rows)].tobytes(), rows
+
+
+def test_goal_input_sidecars_that_cannot_be_flown_are_refused_and_a_format_4_goal_residual_still_loads(tmp_path):
+    learner = Learner.create(GOAL, 3, CPU)
+    files = export_actor(learner.actor, tmp_path / "p", PolicyMetadata(GOAL.env_config(), base=GOAL.residual_spec()))
+    data = json.loads(files.metadata.read_text())
+    observation = observation_after_a_step(GOAL)
+    expected = load_policy(files.metadata).act(observation)
+    files.metadata.write_text(json.dumps(data | {"format_version": 4}))  # before the goal input: two inputs
+    assert np.array_equal(load_policy(files.metadata).act(observation), expected)
+    for network, message in [({"goal_input": "yes"}, "network.goal_input is 'yes'"), ({"goal_input": True}, "")]:
+        files.metadata.write_text(json.dumps(data | {"network": network}))
+        with pytest.raises(PolicyFileError, match=message or "does not accept the inputs"):
+            load_policy(files.metadata)  # a two-input model behind a sidecar that promises three
+    del data["base"]
+    files.metadata.write_text(json.dumps(data | {"network": {"goal_input": True}}))
+    with pytest.raises(PolicyFileError, match="true only for a residual actor"):
+        load_policy(files.metadata)
+    with pytest.raises(ValueError, match="needs residual_scale > 0"):
+        replace(TINY, goal_input=True)
+    with pytest.raises(ValueError, match="pass network=actor.config.to_dict"):
+        export_actor(Actor(SEEING.network_config()), tmp_path / "q", PolicyMetadata(SEEING.env_config()))
