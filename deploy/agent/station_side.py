@@ -84,7 +84,9 @@ class DistributedPipeline(PolicyPipeline):
 
     def decide(self, inputs: StepInputs, readings: SensorReadings, graph: CommGraph):
         step = inputs.step
-        wanted = set(np.flatnonzero(readings.measured).tolist())
+        # a mission agent whose process is gone (its token vanished) cannot answer: waiting for it would hold every
+        # step to its deadline while its vehicle lands
+        wanted = set(np.flatnonzero(readings.measured).tolist()) - self.lost_agents()
         with self._arrived:
             self._current, self._awaited = step, wanted
             self._replies = {s: r for s, r in self._replies.items() if s >= step}

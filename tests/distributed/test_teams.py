@@ -1,0 +1,145 @@
+"""A team of agents in one process (docs/distribution.md §9): cf1 and cf2 share one Zenoh session, cf3 is on its
+own; each agent merges a co-located and a remote neighbour every round, and the in-process pipeline given the
+recorded heard/missing/fresh sets computes the same GP states, actions and observations bit for bit. When the team's
+session ends (its process died), the station sees both members gone and the remaining agent excludes them."""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from cfswarm.consensus.zenoh_transport import write_flight_key
+from cfswarm.deploy.agent.launcher import agent_command, agent_teams
+from cfswarm.deploy.agent.process import AgentTeam
+from cfswarm.deploy.agent.settings import participant_settings
+from cfswarm.deploy.agent.station_side import DistributedPipeline
+from cfswarm.deploy.config import ConfigError, default_dry_run_config_path, load_config, loads_config
+from cfswarm.deploy.station.loop import Seeds
+from cfswarm.deploy.station.planner import PolicyPipeline, StepInputs
+from cfswarm.deploy.station.runner import make_policy
+
+TEAMS = ((0, 1), (2,))
+STEPS = 3
+
+
+@pytest.fixture
+def cfg(tmp_path):
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    write_flight_key(tmp_path / "flight.key")
+    text = default_dry_run_config_path().read_text() + (
+        f'\n[distribution]\nmode = "zenoh"\nkey_file = "{tmp_path / "flight.key"}"\n'
+        f'station = "tcp/127.0.0.1:{port}"\nprefix = "cfswarm/test-team-{port}"\n'
+        "round_deadline_s = 1.0\nreply_deadline_s = 4.0\nagents_per_process = 2\n"  # generous: a loaded machine
+    )
+    (tmp_path / "team.toml").write_text(text)
+    return load_config(tmp_path / "team.toml")
+
+
+def step_inputs(step: int, n: int) -> StepInputs:
+    rng = np.random.default_rng(300 + step)
+    return StepInputs(
+        step,
+        1_000_000_000 + step * 200_000_000,
+        rng.uniform(-0.4, 0.4, (n, 2)),  # close together: every agent hears the others
+        np.ones(n, dtype=bool),
+        rng.uniform(-0.05, 0.05, (n, 2)),
+    )
+
+
+def start_teams(cfg, seeds: Seeds) -> list[AgentTeam]:
+    """The teams on their own Zenoh sessions in this process, built in parallel (each waits for the others)."""
+    teams: list[AgentTeam | BaseException | None] = [None] * len(TEAMS)
+
+    def build(k: int) -> None:
+        try:
+            policy, environment = make_policy(cfg, seeds.policy)
+            settings = participant_settings(cfg, station=False)
+            teams[k] = AgentTeam(cfg, TEAMS[k], policy, environment, settings, seeds.policy)
+        except BaseException as error:  # noqa: BLE001 - reported below, on the test's thread
+            teams[k] = error
+
+    builders = [threading.Thread(target=build, args=(k,)) for k in range(len(TEAMS))]
+    for builder in builders:
+        builder.start()
+    for builder in builders:
+        builder.join(60.0)
+    built = [t for t in teams if isinstance(t, AgentTeam)]
+    if len(built) != len(TEAMS):
+        for team in built:
+            team.close()
+        raise AssertionError(f"teams did not start: {teams}")
+    return built
+
+
+def test_a_team_merges_co_located_and_remote_neighbours_and_replays_bit_for_bit(cfg):
+    n = len(cfg.vehicles)
+    seeds = Seeds.from_mission_seed(cfg.mission.seed)
+    policy, environment = make_policy(cfg, seeds.policy)
+    station = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
+    stop, runners, teams, plans = threading.Event(), [], [], []
+    try:
+        teams = start_teams(cfg, seeds)
+        runners = [threading.Thread(target=team.run, args=(stop,), daemon=True) for team in teams]
+        for runner in runners:
+            runner.start()
+        assert station.wait_for_agents(30.0), f"members: {sorted(station.bus.members())}"
+        for step in range(STEPS):
+            plans.append(station.plan(step_inputs(step, n)))
+        assert all(station.missing[s] == () for s in range(STEPS)), station.missing
+        for step in range(STEPS):  # each member heard its team mate (in memory) and the remote agent (over Zenoh)
+            assert station.heard[step][(0, 0)] == (1, 2) and station.heard[step][(0, 1)] == (0, 2), station.heard
+            assert station.heard[step][(0, 2)] == (0, 1), station.heard
+        assert not teams[0].bus.rejected and not teams[1].bus.rejected
+
+        teams[0].close()  # the team's process dies: both members' tokens go with its session
+        deadline = time.monotonic() + 10
+        while station.lost_agents() != {0, 1} and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert station.lost_agents() == {0, 1}
+        plans.append(station.plan(step_inputs(STEPS, n)))
+        assert station.missing[STEPS] == (0, 1) and np.all(np.isnan(plans[STEPS].actions[:2]))
+        assert station.heard[STEPS][(0, 2)] == (), station.heard[STEPS]  # it excluded both after the deadline
+    finally:
+        stop.set()
+        for runner in runners:
+            runner.join(10.0)
+        for team in teams:
+            team.close()
+        station.close()
+
+    replay_policy, _ = make_policy(cfg, seeds.policy)
+    replay = PolicyPipeline(cfg, replay_policy, environment, seeds.sensor)
+    replay.heard, replay.missing, replay.fresh = station.heard, station.missing, station.fresh
+    for step, flown in enumerate(plans):
+        again = replay.plan(step_inputs(step, n))
+        for field in ("matrices", "vectors", "mean", "std", "samples"):
+            assert np.array_equal(getattr(again.beliefs, field), getattr(flown.beliefs, field), equal_nan=True), (
+                step,
+                field,
+            )
+        assert np.array_equal(again.actions, flown.actions, equal_nan=True), (step, again.actions, flown.actions)
+        assert np.array_equal(again.observation.images, flown.observation.images, equal_nan=True), step
+    assert np.all(plans[STEPS - 1].beliefs.samples == STEPS)  # the rounds carried every reading to everyone
+    assert np.any(plans[STEPS - 1].actions != 0)
+
+
+def test_the_dry_run_groups_its_vehicles_into_teams(cfg):
+    assert agent_teams(cfg) == [("cf1", "cf2"), ("cf3",)]
+    command = agent_command(default_dry_run_config_path(), ("cf1", "cf2"))
+    assert command[command.index("agent") :][2:4] == ["--name=cf1", "--name=cf2"]
+    one_each = dataclasses.replace(cfg, distribution=dataclasses.replace(cfg.distribution, agents_per_process=1))
+    assert agent_teams(one_each) == [("cf1",), ("cf2",), ("cf3",)]
+
+
+@pytest.mark.parametrize("value, why", [("0", r"an integer in \[1"), ("true", "an integer"), ("4", "at most 3")])
+def test_agents_per_process_is_checked_naming_the_key(value, why):
+    text = default_dry_run_config_path().read_text() + f"\n[distribution]\nagents_per_process = {value}\n"
+    with pytest.raises(ConfigError, match=f"distribution.agents_per_process.*{why}"):
+        loads_config(text)
