@@ -57,6 +57,8 @@ def test_the_agent_command_refuses_an_in_process_config_an_unknown_name_and_a_mi
     assert refused.returncode == 2 and "mode = 'zenoh'" in refused.stderr, refused.stderr
     refused = cfswarm("agent", plain, "--name", "cf9")
     assert refused.returncode == 2 and "cf9" in refused.stderr and "cf1, cf2, cf3" in refused.stderr
+    refused = cfswarm("agent", plain, "--name", "cf1", "--name", "cf1")
+    assert refused.returncode == 2 and "name each vehicle once" in refused.stderr, refused.stderr
     distributed = tmp_path / "distributed.toml"
     distributed.write_text(config('mode = "zenoh"\nkey_file = "missing.key"\n'))
     refused = cfswarm("agent", distributed, "--name", "cf1")

@@ -194,6 +194,31 @@ def test_a_sealed_state_on_another_senders_key_is_refused(flight):
     assert transports[0].receive([1, 2]) == []
 
 
+def test_a_team_hands_its_states_over_in_memory_and_refuses_a_remote_one_in_a_members_name(flight):
+    """A session hosting agents 0 and 1 (docs/distribution.md §9): 0's state reaches 1 as the message itself, never
+    over Zenoh; a sealed state on 0's key from another process (here one that holds the flight's key) is refused."""
+    team = flight.participant((0, 1), ROSTER + (STATION,))
+    other = flight.participant(2, ROSTER + (STATION,))
+    transports = [ZenohTransport(team), ZenohTransport(other)]
+    for bus in (team, other):
+        bus.join()
+    assert team.wait_for_members(ROSTER, 10.0) and other.wait_for_members(ROSTER, 10.0)
+    for transport in transports:
+        transport.start_round(4, 0)
+    own = node(0, 1).to_message(4)
+    transports[0].publish(own)
+    assert transports[0].receive([0]) == [own]  # the object: nothing decoded, nothing sent to itself
+    assert transports[1].wait([0], time.monotonic() + 10.0) == {0}  # and the remote agent got it over Zenoh
+    twin = flight.outsider()
+    key = f"{flight.prefix}/gp/0"
+    twin.put(key, seal(flight.key, key, 0, 5, 0, node(0, 7).to_message(5).encode()))
+    assert wait_until(lambda: team.rejected["hosted_sender"] == 1), dict(team.rejected)
+    transports[0].start_round(5, 0)
+    assert transports[0].receive([0]) == []
+    with pytest.raises(ValueError, match="cannot speak for 2"):
+        team.put("gp", 2, 5, 0, b"")
+
+
 def test_a_state_of_a_closed_round_is_late_and_early_ones_wait(flight):
     buses, transports = agents(flight, 2)
     transports[0].start_round(5, 1)
