@@ -45,7 +45,8 @@ def free_loopback_port() -> int:
 
 def agent_command(config: Path, names: Sequence[str]) -> list[str]:
     cfswarm = str(Path(sys.executable).with_name("cfswarm"))
-    return [cfswarm, "agent", str(config), *(f"--name={name}" for name in names), "--nice", str(AGENT_NICENESS)]
+    named = [argument for name in names for argument in ("--name", name)]
+    return [cfswarm, "agent", str(config), *named, "--nice", str(AGENT_NICENESS)]
 
 
 def agent_teams(cfg: FlightConfig) -> list[tuple[str, ...]]:

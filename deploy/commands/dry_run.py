@@ -77,9 +77,10 @@ def run(args: argparse.Namespace) -> int:
         # A distributed dry-run's agents started, and every one ready (their mesh formed), before the virtual lab
         # (launcher.JoinedAgents): 49 agents starting or meshing beside it starved its NatNet emulator and radios.
         if agents is not None:
+            team = agents.cfg.distribution.agents_per_process
             print(
-                f"{len(agents.processes)} agent processes ({agents.cfg.distribution.agents_per_process} agents each at "
-                f"most) over Zenoh on loopback ({agents.cfg.distribution.station})"
+                f"{len(agents.processes)} agent processes over Zenoh on loopback ({agents.cfg.distribution.station})"
+                + (f", teams of up to {team} agents" if team > 1 else "")
             )
         summary = fly(
             lab_cfg if agents is None else dataclasses.replace(lab_cfg, distribution=agents.cfg.distribution),

@@ -1,5 +1,6 @@
-"""`cfswarm dry-run --distributed` as a user runs it: one agent process per vehicle over Zenoh on loopback; the
-flight replays bit for bit in-process, with an agent killed mid-flight too (docs/distribution.md §4-5)."""
+"""`cfswarm dry-run --distributed` as a user runs it: agent processes over Zenoh on loopback, teams of two and one
+per vehicle; the flight replays bit for bit in-process, with an agent killed mid-flight too (docs/distribution.md
+§4-5, §9)."""
 
 from __future__ import annotations
 
@@ -44,24 +45,25 @@ def agent_of(parent: int, name: str) -> int | None:
     return None
 
 
-def generous_deadlines(tmp_path) -> Path:
+def generous_deadlines(tmp_path, agents_per_process: int = 1) -> Path:
     """The dry-run mission with deadlines a loaded shared machine keeps (an agent that misses one hovers that
     step, and the flight's exit status says so); --distributed keeps them and sets the endpoints and key."""
     config = tmp_path / "generous.toml"
     config.write_text(
-        default_dry_run_config_path().read_text() + "\n[distribution]\nround_deadline_s = 0.5\nreply_deadline_s = 2.0\n"
+        default_dry_run_config_path().read_text()
+        + f"\n[distribution]\nround_deadline_s = 0.5\nreply_deadline_s = 2.0\nagents_per_process = {agents_per_process}\n"
     )
     return config
 
 
-def test_a_distributed_dry_run_lands_every_vehicle_and_replays_bit_identically(tmp_path):
+def test_a_distributed_dry_run_of_agent_teams_lands_every_vehicle_and_replays_bit_identically(tmp_path):
     log = tmp_path / "distributed.mcap"
-    flown = cfswarm(
-        "dry-run", generous_deadlines(tmp_path), "--distributed", "--duration", "2", "--no-view", "--yes", "--log", log
-    )
+    config = generous_deadlines(tmp_path, agents_per_process=2)  # cf1 and cf2 in one process, cf3 in another
+    flown = cfswarm("dry-run", config, "--distributed", "--duration", "2", "--no-view", "--yes", "--log", log)
     # 8: a loaded machine made an agent miss a step's deadline (it hovered that step); its answer is in the log
     assert flown.returncode in (ExitCode.COMPLETED, ExitCode.POLICY_FAILED), flown.stdout + flown.stderr
-    assert "3 agent processes over Zenoh on loopback (tcp/127.0.0.1:" in flown.stdout
+    assert "2 agent processes over Zenoh on loopback (tcp/127.0.0.1:" in flown.stdout, flown.stdout
+    assert ", teams of up to 2 agents" in flown.stdout
     assert flown.stdout.count(": landed (mission complete at") == 3, flown.stdout
     with FlightLog.open(log) as recorded:
         missing = {

@@ -133,7 +133,7 @@ def test_a_team_merges_co_located_and_remote_neighbours_and_replays_bit_for_bit(
 def test_the_dry_run_groups_its_vehicles_into_teams(cfg):
     assert agent_teams(cfg) == [("cf1", "cf2"), ("cf3",)]
     command = agent_command(default_dry_run_config_path(), ("cf1", "cf2"))
-    assert command[command.index("agent") :][2:4] == ["--name=cf1", "--name=cf2"]
+    assert command[command.index("agent") :][2:6] == ["--name", "cf1", "--name", "cf2"]
     one_each = dataclasses.replace(cfg, distribution=dataclasses.replace(cfg.distribution, agents_per_process=1))
     assert agent_teams(one_each) == [("cf1",), ("cf2",), ("cf3",)]
 
