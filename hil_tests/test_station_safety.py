@@ -128,10 +128,12 @@ def test_ctrl_c_lands_everyone_and_a_second_stops_the_motors_and_replay_reproduc
             os.kill(os.getpid(), signal.SIGINT)
 
     def motors_off(lab):
+        # The motors, not the flying state: F holds that 2 s after them, then locks a vehicle stopped in the air
+        # (docs/lab-path.md §11).
         deadline = time.monotonic() + 2.0
-        while any(cf.is_flying for cf in lab.swarm.crazyflies) and time.monotonic() < deadline:
+        while lab.swarm.physics.thrust_over_idle.any() and time.monotonic() < deadline:
             time.sleep(0.05)
-        pressed["flying"] = [cf.is_flying for cf in lab.swarm.crazyflies]
+        pressed["motors"] = lab.swarm.physics.thrust_over_idle.tolist()
 
     # A slow landing, so that the second Ctrl-C surely comes while they are still well up in the air.
     summary, _ = fly_virtual(
@@ -142,7 +144,7 @@ def test_ctrl_c_lands_everyone_and_a_second_stops_the_motors_and_replay_reproduc
     assert all(f"cf{i}: mission -> landing (operator: land all)" in events for i in (1, 2, 3))
     assert all(f"cf{i}: landing -> stopped (stop all)" in events for i in (1, 2, 3))
     assert min(pressed["z_before_stop"]) > 0.1  # still in the air when the motors were stopped
-    assert pressed.get("flying") == [False, False, False]
+    assert pressed.get("motors") == [False, False, False]
     report = replay(log_path)
     assert report.identical, report.divergence
     assert summary.policy_steps == 3 == report.steps  # steps 0, 1, 2, then everyone landed

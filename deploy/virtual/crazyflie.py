@@ -300,6 +300,7 @@ class VirtualCrazyflie:
         for deck in self.decks:
             self.params.set(self.params.toc.ident(f"deck.{deck}"), 1)
         self._preflight_timeout_s = self.params.get("supervisor.prefltTimeout") / 1000.0
+        self._landing_timeout_s = self.params.get("supervisor.landedTimeout") / 1000.0
         self._state_bounds = (self.params.get("kalman.maxPos"), self.params.get("kalman.maxVel"))
         for session in self.sessions.values():
             session.log.reset()
@@ -319,6 +320,8 @@ class VirtualCrazyflie:
         name = self.params.toc.entries[ident].full_name
         if name == "supervisor.prefltTimeout":
             self._preflight_timeout_s = value / 1000.0
+        elif name == "supervisor.landedTimeout":
+            self._landing_timeout_s = value / 1000.0
         elif name in ("kalman.maxPos", "kalman.maxVel"):
             self._state_bounds = (self.params.get("kalman.maxPos"), self.params.get("kalman.maxVel"))
         elif name == "kalman.resetEstimation" and value:
@@ -699,9 +702,7 @@ class VirtualCrazyflie:
         # (docs/lab-path.md §6.2).
         if self.high_level.active or arb.priority == PRIORITY_HIGHLEVEL:
             arb.offer(self.high_level.setpoint(now), PRIORITY_HIGHLEVEL, now)
-        stage = sup.watchdog_stage(arb.age(now)) if sup.flying else WatchdogStage.OK
-        if stage == WatchdogStage.SHUTDOWN:
-            sup.lock("commander watchdog: no setpoint for 2 s")
+        stage = sup.commander_watchdog(arb.age(now))
         if sup.locked or sup.crashed:
             arb.disable()
             self.high_level.stop()
@@ -735,17 +736,17 @@ class VirtualCrazyflie:
     def after_step(self, now: float) -> None:
         """After a physics step: flying state, crashes, the e-stop watchdog."""
         p, i = self.physics, self.index
-        airborne = bool(not p.on_ground[i])
         if self.power is not platform.Power.ON:
             return
         was_locked = self.supervisor.locked
         self.supervisor.update(
             now,
-            airborne,
+            bool(p.thrust_over_idle[i]),
             bool(p.on_ground[i]),
             float(p.impact_speed[i]),
             p.limits.crash_speed_mps,
             self._preflight_timeout_s,
+            self._landing_timeout_s,
         )
         if self.supervisor.locked and not was_locked:
             logger.warning("%s locked: %s", self.name, self.supervisor.lock_reason)

@@ -89,6 +89,7 @@ class SwarmPhysics:
         self.yaw_deg = np.zeros(count)
         self.yaw_rate_dps = np.zeros(count)
         self.on_ground = np.ones(count, dtype=bool)
+        self.thrust_over_idle = np.zeros(count, dtype=bool)  # the controller drives a motor (F's isFlyingCheck input)
         self.impact_speed = np.zeros(count)  # of the last touchdown in this step, 0 if none
         self.motor_failed = np.zeros(count, dtype=bool)
         self.state_of_charge = np.ones(count)
@@ -165,6 +166,9 @@ class SwarmPhysics:
         horizontal = np.hypot(demand[:, 0], demand[:, 1])
         demand[:, :2] *= np.minimum(1.0, demand[:, 2] * self._tan_max_tilt / np.maximum(horizontal, 1e-12))[:, None]
         norm = np.sqrt(np.einsum("ij,ij->i", demand, demand))
+        # What the firmware's motor ratios say, before a failed motor's physics: any thrust at all is above the idle
+        # thrust of 0 (a Crazyflie 2.x that arms itself; docs/lab-path.md §11).
+        self.thrust_over_idle = tg.motors_on & (norm > 0.0)
         running = tg.motors_on & ~self.motor_failed
         demand *= (np.minimum(1.0, lim.max_thrust_n / np.maximum(norm, 1e-12)) * running)[:, None]
         self.thrust += (demand - self.thrust) * self._attitude_blend

@@ -17,6 +17,9 @@ REPLY_FLAG = 0x80
 SETPOINT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
 SETPOINT_SHUTDOWN_S = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
 EMERGENCY_STOP_WATCHDOG_S = 1.0  # DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
+# Flying lasts this long after the last step with a motor above idle thrust (IS_FLYING_HYSTERESIS_THRESHOLD), so a
+# touchdown is reported 2 s after the motors went idle, not when the vehicle comes to rest (docs/lab-path.md §11).
+IS_FLYING_HYSTERESIS_S = 2.0
 TUMBLE_RIGHTING_S = 2.0  # a tumbled vehicle lying still for this long is upright again (picked up)
 
 
@@ -55,6 +58,9 @@ class Supervisor:
         self.tumbled = False
         self.tumbled_since = math.inf
         self.flying = False
+        self.levelling_out = False  # F's WarningLevelOut state
+        self.thrust_at = -math.inf  # the last step with a motor above idle thrust
+        self.landed_at = math.inf  # when flying last ended (F's Landed state), inf while flying or not yet flown
         self.emergency_watchdog_deadline = math.inf
         self.lock_reason = ""
 
@@ -109,13 +115,19 @@ class Supervisor:
     def update(
         self,
         now: float,
-        airborne: bool,
+        thrust_over_idle: bool,
         on_ground: bool,
         impact_speed: float,
         crash_speed: float,
         preflight_timeout_s: float,
+        landing_timeout_s: float,
     ) -> None:
-        """Once per physics step: flying state, crashes, the e-stop watchdog, preflight disarm."""
+        """Once per physics step: flying state, crashes, the e-stop watchdog, preflight and landing disarm.
+
+        Flying follows the motors, not the height (F isFlyingCheck): it starts with the first step of a motor above
+        idle thrust, on the floor too, and ends IS_FLYING_HYSTERESIS_S after the last one. Without auto-arm the
+        firmware disarms when armed that long without flying (prefltTimeout, ReadyToFly) or landed that long
+        (landedTimeout, Landed -> Reset); with auto-arm it arms itself again at once, so it stays armed."""
         if now > self.emergency_watchdog_deadline:
             self.lock("emergency-stop watchdog expired")
             self.emergency_watchdog_deadline = math.inf
@@ -125,19 +137,39 @@ class Supervisor:
             self.tumbled_since = now
         if self.tumbled and on_ground and now - self.tumbled_since > TUMBLE_RIGHTING_S:
             self.tumbled = False
-        if self.flying and not airborne:
-            self.armed_at = now
-        self.flying = airborne
-        if self.armed and not self.auto_arm and not self.flying and now - self.armed_at > preflight_timeout_s:
+        if thrust_over_idle:
+            self.thrust_at = now
+        was_flying = self.flying
+        # F reports flying in its Flying and WarningLevelOut states only: not once locked or crashed.
+        self.flying = not (self.locked or self.crashed) and (
+            now - self.thrust_at < IS_FLYING_HYSTERESIS_S or self.levelling_out
+        )
+        if self.flying:
+            self.landed_at = math.inf
+        elif was_flying:
+            self.landed_at = now
+        if not self.armed or self.auto_arm or self.flying:
+            return
+        landed = self.landed_at < math.inf
+        if (landed and now - self.landed_at > landing_timeout_s) or (
+            not landed and now - self.armed_at > preflight_timeout_s
+        ):
             self.armed = False
+            self.landed_at = math.inf
 
-    @staticmethod
-    def watchdog_stage(setpoint_age: float) -> WatchdogStage:
-        if setpoint_age > SETPOINT_SHUTDOWN_S:
-            return WatchdogStage.SHUTDOWN
-        if setpoint_age > SETPOINT_LEVEL_OUT_S:
-            return WatchdogStage.LEVEL_OUT
-        return WatchdogStage.OK
+    def commander_watchdog(self, setpoint_age: float) -> WatchdogStage:
+        """Once per physics step, before the controller: F's Flying -> WarningLevelOut -> ExceptFreeFall -> Locked.
+        Only a flying vehicle levels out and locks; levelling out keeps it flying (WarningLevelOut leads back to
+        Flying or on to the lock, never to Landed), so one left without setpoints after its motors stopped, e.g. by
+        a bare stop setpoint, still locks 2 s later (docs/lab-path.md §11)."""
+        stage = WatchdogStage.OK
+        if self.flying and setpoint_age > SETPOINT_SHUTDOWN_S:
+            stage = WatchdogStage.SHUTDOWN
+            self.lock("commander watchdog: no setpoint for 2 s")
+        elif self.flying and setpoint_age > SETPOINT_LEVEL_OUT_S:
+            stage = WatchdogStage.LEVEL_OUT
+        self.levelling_out = stage is WatchdogStage.LEVEL_OUT
+        return stage
 
     def handle(self, channel: int, payload: bytes, now: float, hl_active: bool, hl_finished: bool) -> bytes | None:
         cmd = payload[0]

@@ -55,6 +55,7 @@ def param_toc(start_position: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> T
         ParamSpec("commander", "enHighLevel", PARAM_UINT8 | PARAM_CORE, 1),
         ParamSpec("hlCommander", "groupmask", PARAM_UINT8, 0),
         ParamSpec("supervisor", "prefltTimeout", PARAM_UINT16, 30000),
+        ParamSpec("supervisor", "landedTimeout", PARAM_UINT16, 3000),
         ParamSpec("pid_attitude", "pitch_kd", PARAM_FLOAT, 0.0),
         ParamSpec("pid_attitude", "roll_kd", PARAM_FLOAT, 0.0),
         ParamSpec("posCtlPid", "xKp", PARAM_FLOAT, 2.0),

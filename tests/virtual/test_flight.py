@@ -40,8 +40,10 @@ def test_takeoff_go_to_land_with_mocap(swarm, connect, mocap):
         assert swarm.wait_until(lambda: abs(yaw_deg() - 90) < 3, 3.0), yaw_deg()
         assert swarm.wait_until(lambda: scf.cf.supervisor.hl_traj_finished, 2.0)
         hl.land(0.0, 2.0)
-        assert swarm.wait_until(lambda: not vcf.is_flying and vcf.high_level.state.name == "IDLE", 4.0)
-        assert vcf.true_position[2] == pytest.approx(0.0, abs=1e-6)
+        assert swarm.wait_until(lambda: vcf.high_level.state.name == "IDLE", 3.0)  # the plan ended, motors off
+        assert swarm.wait_until(lambda: vcf.true_position[2] == pytest.approx(0.0, abs=1e-6), 1.0)
+        assert vcf.is_flying  # at rest, and F holds it 2 s after the motors stopped (docs/lab-path.md §11)
+        assert swarm.wait_until(lambda: not vcf.is_flying and not scf.cf.supervisor.is_flying, 3.0)
         assert not vcf.supervisor.crashed
 
 
@@ -76,8 +78,7 @@ def test_uploaded_poly4d_trajectory_is_flown(swarm, connect, mocap):
         assert vcf.true_position[2] == pytest.approx(1.0, abs=0.05)
         assert swarm.wait_until(lambda: scf.cf.supervisor.hl_traj_finished, 2.0)
         hl.land(0.0, 1.5)
-        time.sleep(2.0)
-        assert not vcf.is_flying
+        assert swarm.wait_until(lambda: not vcf.is_flying, 5.0)  # the landing, then F's 2 s hysteresis
 
 
 def test_trajectory_memory_reads_back_what_was_written(swarm, connect, raw_link):

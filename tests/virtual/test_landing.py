@@ -49,8 +49,9 @@ def test_a_high_level_stop_in_flight_stops_the_motors_without_a_lock(swarm, raw)
     raw.send(HIGH_LEVEL_PORT, 0, struct.pack("<BBff?f", CMD_TAKEOFF_2, 0, 0.3, 0.0, True, 1.0))
     assert swarm.wait_until(lambda: vcf.is_flying and vcf.true_position[2] > 0.25, 3.0), vcf.true_position
     raw.send(HIGH_LEVEL_PORT, 0, struct.pack("<BB", CMD_STOP, 0))
-    stopped = time.monotonic()
-    assert swarm.wait_until(lambda: not vcf.is_flying, 1.5), "still flying 1.5 s after a high-level stop"
-    assert time.monotonic() - stopped < 1.5
-    time.sleep(0.8)  # past the 2 s watchdog had the commander been left without a setpoint
-    assert vcf.true_position[2] < 0.01 and not vcf.supervisor.locked, (vcf.true_position, vcf.supervisor.lock_reason)
+    assert swarm.wait_until(lambda: not vcf.physics.thrust_over_idle[0], 0.5), "motors still driven after a stop"
+    assert swarm.wait_until(lambda: vcf.true_position[2] < 0.01, 1.0), vcf.true_position
+    # Past the 2 s watchdog had the commander been left without a setpoint while F held the flying state (it holds it
+    # 2 s after the motors stopped, docs/lab-path.md §11; this drop from 0.3 m ends it sooner as a crash).
+    time.sleep(2.2)
+    assert not vcf.is_flying and not vcf.supervisor.locked, vcf.supervisor.lock_reason
