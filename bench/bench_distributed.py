@@ -5,8 +5,11 @@ For N agents (3, 10, 30 by default), N processes each run a GPNode with some fus
 publishes a sealed step trigger; each agent runs one round of `consensus_rounds` (publish its state, wait for its
 neighbours' states of the round, merge) and replies. Round latency: from the trigger's publish to the last
 agent's reply, at the driver (so it includes one station -> agent and one agent -> station hop). Rounds are
-sequential. The in-process baseline is the same round on the same graph: every node publishes its wire form on
-an InProcessBus, then every node receives and merges (ConsensusNodes' inner loop).
+sequential. `--teams 1 7` runs each N also with the agents in teams of 7 per process (one Zenoh session, one
+check of each remote state per process, co-located states in memory: docs/distribution.md §9), in the same run;
+a team replies once, and its CPU is shared out over its members. The in-process baseline is the same round on
+the same graph: every node publishes its wire form on an InProcessBus, then every node receives and merges
+(ConsensusNodes' inner loop).
 
 Reported per N: p50/p99 round latency (distributed, in-process, their ratio), GP messages published and
 delivered per second, GP bytes delivered per second, CPU per agent process (share of one core, mean and max)
@@ -16,8 +19,9 @@ weights. The machine is shared: note `uptime` with the figures and compare the r
 `--repeats` times in fresh processes, and prints the medians side by side (docs/distribution.md §7).
 `--flight N` instead flies `cfswarm dry-run --distributed`'s mission scaled to N vehicles through the real stack
 (one agent process each) and reports its policy steps against their period, missing replies and the replay.
-Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh] [--against REV --repeats 2]
-       python bench/bench_distributed.py --flight 49 [--mission-s 4]
+Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh] [--teams 1 7]
+       python bench/bench_distributed.py [--agents 3 10 30] --against REV --repeats 2
+       python bench/bench_distributed.py --flight 49 [--mission-s 4] [--agents-per-process 7]
        python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
        python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
        python bench/bench_distributed.py --burst 29 7000  (a receiver's, when 29 neighbours' states come at once)
@@ -99,11 +103,12 @@ def settings(
     )
 
 
-# -- one agent process ---------------------------------------------------------------------------------------
-def agent_main(index: int, n: int, prefix: str, key_file: Path, hub: str, mesh: list[int] | None) -> None:
+# -- one agent process (a team of one or more agents) -----------------------------------------------------------
+def agent_main(team: list[int], n: int, prefix: str, key_file: Path, hub: str, mesh: list[int] | None) -> None:
     adjacency, weights = graph(n)
-    node = make_node(index, n)
-    neighbours = {int(j): float(weights[index, j]) for j in np.flatnonzero(adjacency[index])}
+    nodes = [make_node(i, n) for i in team]
+    neighbours = {i: {int(j): float(weights[i, j]) for j in np.flatnonzero(adjacency[i])} for i in team}
+    index = team[0]  # the team's reply, its mesh port
     triggers: list[Sealed] = []
     arrived = threading.Condition()
 
@@ -113,9 +118,9 @@ def agent_main(index: int, n: int, prefix: str, key_file: Path, hub: str, mesh: 
             arrived.notify()
 
     with FlightBus(
-        settings(prefix, read_flight_key(key_file), hub, False, mesh, index), index, [*range(n), STATION]
+        settings(prefix, read_flight_key(key_file), hub, False, mesh, index), team, [*range(n), STATION]
     ) as bus:
-        transport = ZenohTransport(bus, index)
+        transport = ZenohTransport(bus)
         bus.subscribe("pose", on_trigger)
         bus.join()
         bus.wait_for_members([*range(n), STATION], 120.0)
@@ -131,6 +136,7 @@ def agent_main(index: int, n: int, prefix: str, key_file: Path, hub: str, mesh: 
             if command.get("stop"):
                 bus.put(
                     "action",
+                    index,
                     trigger.step,
                     0,
                     json.dumps({"cpu_s": time.process_time() - cpu_start, "rejected": dict(bus.rejected)}).encode(),
@@ -139,14 +145,16 @@ def agent_main(index: int, n: int, prefix: str, key_file: Path, hub: str, mesh: 
                 return
             if command.get("reset_cpu"):
                 cpu_start = time.process_time()
-            records = consensus_rounds(node, transport, trigger.step, trigger.step, neighbours, 1, ROUND_DEADLINE_S)
-            bus.put("action", trigger.step, 0, json.dumps({"excluded": sum(len(r.excluded) for r in records)}).encode())
+            records = consensus_rounds(nodes, transport, trigger.step, trigger.step, neighbours, 1, ROUND_DEADLINE_S)
+            excluded = sum(len(r.excluded) for r in records)
+            bus.put("action", index, trigger.step, 0, json.dumps({"excluded": excluded}).encode())
 
 
 # -- a distributed dry-run flight at N vehicles ------------------------------------------------------------------
-def flight(n: int, mission_s: float, folder: Path) -> None:
+def flight(n: int, mission_s: float, folder: Path, agents_per_process: int = 1) -> None:
     """`cfswarm dry-run --distributed`'s flight with n vehicles (bench_scale's scaled mission, 17 per radio) through
-    the real stack (one agent process each, the launcher's loopback [distribution]), the recorder on; prints the
+    the real stack (one agent process each, or one per team of `agents_per_process`; the launcher's loopback
+    [distribution]), the recorder on; prints the
     policy steps run of those scheduled, start -> apply against the step period, the steps with an agent's
     reply missing, and `cfswarm replay --verify`'s verdict. The agents log each round's exclusions (stderr)."""
     root = Path(__file__).resolve().parents[1]
@@ -161,6 +169,8 @@ def flight(n: int, mission_s: float, folder: Path) -> None:
     from cfswarm.deploy.station.virtual_lab import VirtualLab
 
     cfg = scale_config(n, -(-n // 17), "broadcast", mission_s, "crazyradio-pa")  # bench_scale's 49x3
+    teams = dataclasses.replace(cfg.distribution, agents_per_process=agents_per_process)
+    cfg = dataclasses.replace(cfg, distribution=teams)
     plan_ms: list[float] = []
 
     def measure(output) -> None:
@@ -174,8 +184,8 @@ def flight(n: int, mission_s: float, folder: Path) -> None:
     joining = time.monotonic()
     with JoinedAgents(cfg, root) as agents:
         print(
-            f"N={n}: {len(agents.processes)} agent processes started and ready after {time.monotonic() - joining:.0f} s"
-            f" (load {os.getloadavg()[0]:.1f})"
+            f"N={n}: {len(agents.processes)} agent processes (teams of up to {agents_per_process}) started and ready "
+            f"after {time.monotonic() - joining:.0f} s (load {os.getloadavg()[0]:.1f})"
         )
         with VirtualLab(cfg) as lab:
             source = mocap_source(lab.cfg)
@@ -537,31 +547,35 @@ def receive_us(n: int, repeats: int = 5, calls: int = 40) -> tuple[int, float]:
     return len(row), float(np.median(samples))
 
 
-def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool) -> dict:
-    key_file = folder / f"key-{n}"
+def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool, team_size: int = 1) -> dict:
+    key_file = folder / f"key-{n}-{team_size}"
     write_flight_key(key_file)
     prefix, hub = f"cfswarm/bench-{secrets.token_hex(4)}", f"tcp/127.0.0.1:{free_port()}"
     replies: dict[int, dict[int, dict]] = {}
     arrived = threading.Condition()
+    teams = [list(range(k, min(k + team_size, n))) for k in range(0, n, team_size)]
+    processes = len(teams)
 
     def on_reply(sealed: Sealed) -> None:
         with arrived:
             of_step = replies.setdefault(sealed.step, {})
             of_step[sealed.sender] = json.loads(sealed.body)
-            if len(of_step) == n:  # wake the driver once per round, when the last agent's reply is in
+            if len(of_step) == processes:  # wake the driver once per round, when the last process's reply is in
                 arrived.notify_all()
 
     ports = [free_port() for _ in range(n)] if mesh else None
-    with FlightBus(settings(prefix, read_flight_key(key_file), hub, True, ports), STATION, range(n)) as bus:
+    with FlightBus(settings(prefix, read_flight_key(key_file), hub, True, ports), (STATION,), range(n)) as bus:
         bus.subscribe("action", on_reply)
         bus.join()
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
         mesh_arg = ",".join(map(str, ports)) if ports else "-"
         agents = [
             subprocess.Popen(
-                [sys.executable, __file__, "--agent", str(i), str(n), prefix, str(key_file), hub, mesh_arg], env=env
+                [sys.executable, __file__, "--agent", ",".join(map(str, team)), str(n), prefix, str(key_file), hub]
+                + [mesh_arg],
+                env=env,
             )
-            for i in range(n)
+            for team in teams
         ]
         try:
             if not bus.wait_for_members(range(n), 180.0, channel="ready"):
@@ -573,20 +587,22 @@ def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool) -> d
                 if step == warmup:
                     cpu_driver, wall_start = time.process_time(), time.perf_counter()
                 start = time.perf_counter()
-                bus.put("pose", step, 0, json.dumps({"reset_cpu": step == warmup}).encode())
+                bus.put("pose", STATION, step, 0, json.dumps({"reset_cpu": step == warmup}).encode())
                 with arrived:
-                    if not arrived.wait_for(lambda step=step: len(replies.get(step, {})) == n, 30.0):
-                        raise RuntimeError(f"round {step}: {len(replies.get(step, {}))} of {n} replies")
+                    if not arrived.wait_for(lambda step=step: len(replies.get(step, {})) == processes, 30.0):
+                        raise RuntimeError(f"round {step}: {len(replies.get(step, {}))} of {processes} replies")
                 if step >= warmup:
                     latencies.append((time.perf_counter() - start) * 1e3)
                     excluded += sum(1 for r in replies[step].values() if r["excluded"])
             wall = time.perf_counter() - wall_start
             cpu_driver = time.process_time() - cpu_driver
             stop = warmup + rounds
-            bus.put("pose", stop, 0, json.dumps({"stop": True}).encode())
+            bus.put("pose", STATION, stop, 0, json.dumps({"stop": True}).encode())
             with arrived:
-                arrived.wait_for(lambda: len(replies.get(stop, {})) == n, 30.0)
-            cpu_s = np.array([r["cpu_s"] for r in replies.get(stop, {}).values()])
+                arrived.wait_for(lambda: len(replies.get(stop, {})) == processes, 30.0)
+            # a process's CPU shared out over its team's members: CPU per agent, whatever the layout
+            members = {team[0]: len(team) for team in teams}
+            cpu_s = np.array([r["cpu_s"] / members[sender] for sender, r in replies.get(stop, {}).items()])
             cpu = cpu_s / wall
             rejected: dict[str, int] = {}
             for reply in replies.get(stop, {}).values():
@@ -613,6 +629,7 @@ def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool) -> d
         "excluded_rounds": excluded,
         "degree": delivered / n,
         "rejected": rejected,
+        "processes": processes,
     }
 
 
@@ -622,6 +639,12 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=60)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--mesh", action="store_true", help="a full mesh of explicit endpoints instead of gossip")
+    parser.add_argument(
+        "--teams", type=int, nargs="+", default=[1], metavar="K", help="agents per process: each layout, same run"
+    )
+    parser.add_argument(
+        "--agents-per-process", type=int, default=1, metavar="K", help="with --flight: teams of K agents per process"
+    )
     parser.add_argument("--against", help="an earlier commit: its own bench on its own code, in the same run")
     parser.add_argument("--repeats", type=int, default=1, help="with --against: runs of each side, alternating")
     parser.add_argument("--flight", type=int, metavar="N", help="a distributed dry-run flight of N vehicles instead")
@@ -668,7 +691,7 @@ def main() -> None:
         return
     if args.flight:
         with tempfile.TemporaryDirectory() as folder:
-            flight(args.flight, args.mission_s, Path(folder))
+            flight(args.flight, args.mission_s, Path(folder), args.agents_per_process)
         return
     if args.against:
         compare(args)
@@ -678,12 +701,14 @@ def main() -> None:
         f"{os.cpu_count()} CPUs"
     )
     with tempfile.TemporaryDirectory() as folder:
-        for n in args.agents:
+        for n, team in ((n, team) for n in args.agents for team in args.teams):
             local = in_process_round_ms(n, args.rounds)
-            remote = distributed(n, args.rounds, args.warmup, Path(folder), args.mesh)
+            remote = distributed(n, args.rounds, args.warmup, Path(folder), args.mesh, team)
             lat = remote["latency_ms"]
+            processes = f"{remote['processes']} process{'es' if remote['processes'] > 1 else ''}"
+            layout = "one agent per process" if team == 1 else f"{processes}, teams of {team}"
             print(
-                f"N={n:3d} (mean degree {remote['degree']:.1f}): round p50 {np.percentile(lat, 50):7.2f} ms "
+                f"N={n:3d} ({layout}; mean degree {remote['degree']:.1f}): round p50 {np.percentile(lat, 50):7.2f} ms "
                 f"p99 {np.percentile(lat, 99):7.2f} ms | in-process p50 {np.percentile(local, 50):6.2f} ms "
                 f"p99 {np.percentile(local, 99):6.2f} ms | ratio p50 "
                 f"{np.percentile(lat, 50) / np.percentile(local, 50):5.1f}x"
@@ -707,7 +732,7 @@ if __name__ == "__main__":
         floor_subscriber(sys.argv[2])
     elif len(sys.argv) > 1 and sys.argv[1] == "--agent":
         agent_main(
-            int(sys.argv[2]),
+            [int(i) for i in sys.argv[2].split(",")],
             int(sys.argv[3]),
             sys.argv[4],
             Path(sys.argv[5]),
