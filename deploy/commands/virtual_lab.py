@@ -70,12 +70,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import gc
-    import signal
     import sys
     import threading
     from pathlib import Path
 
     from cfswarm.deploy.commands._flight import load_flight_config
+    from cfswarm.deploy.commands._signals import stop_on_signals
     from cfswarm.deploy.station.virtual_lab import LabFaults, VirtualLab
 
     cfg = load_flight_config(args.config)
@@ -86,36 +86,32 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"virtual-lab: {error}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     out = Path(args.write_config)
-    try:
-        with VirtualLab(cfg, lab_faults=lab_faults) as lab:
-            lab.write_config(Path(args.config), out)
-            gc.freeze()  # a lab process: no full collection may stop its vehicles at once (docs/radio-model.md §12)
-            for vehicle in lab.cfg.vehicles:
-                print(f"{vehicle.name} {vehicle.uri} rigid body {vehicle.rigid_body!r}", flush=True)
-            print(
-                f"mocap optitrack at {lab.cfg.mocap.host} (NatNet emulator, command port "
-                f"{lab.cfg.mocap.options['port_command']}; truth board {lab.board.block_name})",
-                flush=True,
-            )
-            print(
-                f"ready: wrote {out}; `cfswarm check {out}` and `cfswarm fly {out}` use this lab; Ctrl-C stops it",
-                flush=True,
-            )
-            commands = threading.Thread(target=_obey_stdin, args=(lab, stop), name="virtual-lab-stdin", daemon=True)
-            commands.start()
-            while not stop.wait(0.2):
-                if not lab.alive():
-                    print("virtual-lab: the NatNet emulator process died; stopping the lab", file=sys.stderr)
-                    return 1
-    except (OSError, RuntimeError, ValueError) as error:
-        print(f"virtual-lab: {error}", file=sys.stderr)
-        return 1
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+    with stop_on_signals() as stop:
+        try:
+            with VirtualLab(cfg, lab_faults=lab_faults) as lab:
+                lab.write_config(Path(args.config), out)
+                gc.freeze()  # a lab process: no full collection may stop its vehicles at once (docs/radio-model.md §12)
+                for vehicle in lab.cfg.vehicles:
+                    print(f"{vehicle.name} {vehicle.uri} rigid body {vehicle.rigid_body!r}", flush=True)
+                print(
+                    f"mocap optitrack at {lab.cfg.mocap.host} (NatNet emulator, command port "
+                    f"{lab.cfg.mocap.options['port_command']}; truth board {lab.board.block_name})",
+                    flush=True,
+                )
+                print(
+                    f"ready: wrote {out}; `cfswarm check {out}` and `cfswarm fly {out}` use this lab; Ctrl-C stops it",
+                    flush=True,
+                )
+                commands = threading.Thread(target=_obey_stdin, args=(lab, stop), name="virtual-lab-stdin", daemon=True)
+                commands.start()
+                while not stop.wait(0.2):
+                    if not lab.alive():
+                        print("virtual-lab: the NatNet emulator process died; stopping the lab", file=sys.stderr)
+                        return 1
+        except (OSError, RuntimeError, ValueError) as error:
+            print(f"virtual-lab: {error}", file=sys.stderr)
+            return 1
     print("virtual-lab stopped", flush=True)
     return 0
 

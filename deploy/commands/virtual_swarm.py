@@ -73,11 +73,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import gc
-    import signal
     import sys
-    import threading
     import time
 
+    from cfswarm.deploy.commands._signals import stop_on_signals
     from cfswarm.deploy.radio.crazyradio import DONGLES
     from cfswarm.deploy.virtual import FaultConfig, VirtualSwarm
     from cfswarm.deploy.virtual.schedule import FaultSchedule
@@ -102,42 +101,39 @@ def run(args: argparse.Namespace) -> int:
     faults = [base if i in faulty else FaultConfig() for i in range(args.count)]
     per_radio = -(-args.count // args.radios) if args.radios else 0
     radios = [f"radio{i // per_radio}" for i in range(args.count)] if args.radios else None
-    try:
-        swarm = VirtualSwarm(
-            count=args.count,
-            base_port=args.base_port,
-            host=args.host,
-            faults=faults,
-            seed=args.seed,
-            require_arming=args.require_arming,
-            protocol_version=args.protocol_version,
-            radios=radios,
-            radio_profile=DONGLES[args.dongle],
-        )
-        swarm.start()
-    except (OSError, ValueError) as exc:
-        print(f"virtual-swarm: {exc}", file=sys.stderr)
-        return 1
-    # the process serves the swarm and nothing else: no full collection may stop every virtual Crazyflie at once
-    # (docs/radio-model.md §12); what the set-up made is freed with the process
-    gc.freeze()
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        for cf in swarm.crazyflies:
-            # what a flight config's [[vehicles]] says of it: its radio and address byte (radio, radio_id)
-            shared = f" radio={cf.radio.name} radio_id={cf.radio_id}" if cf.radio is not None else ""
-            print(f"{cf.name} {cf.uri}{shared}", flush=True)
-        for name, uri in swarm.broadcast_uris.items():
-            print(f"broadcast {name} {uri}", flush=True)
-        started = time.monotonic()
-        while not stop.is_set():
-            schedule.apply_due(swarm, time.monotonic() - started)
-            stop.wait(0.05)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        swarm.stop()
+    with stop_on_signals() as stop:
+        try:
+            swarm = VirtualSwarm(
+                count=args.count,
+                base_port=args.base_port,
+                host=args.host,
+                faults=faults,
+                seed=args.seed,
+                require_arming=args.require_arming,
+                protocol_version=args.protocol_version,
+                radios=radios,
+                radio_profile=DONGLES[args.dongle],
+            )
+            swarm.start()
+        except (OSError, ValueError) as exc:
+            print(f"virtual-swarm: {exc}", file=sys.stderr)
+            return 1
+        # the process serves the swarm and nothing else: no full collection may stop every virtual Crazyflie at
+        # once (docs/radio-model.md §12); what the set-up made is freed with the process
+        gc.freeze()
+        try:
+            for cf in swarm.crazyflies:
+                # what a flight config's [[vehicles]] says of it: its radio and address byte (radio, radio_id)
+                shared = f" radio={cf.radio.name} radio_id={cf.radio_id}" if cf.radio is not None else ""
+                print(f"{cf.name} {cf.uri}{shared}", flush=True)
+            for name, uri in swarm.broadcast_uris.items():
+                print(f"broadcast {name} {uri}", flush=True)
+            started = time.monotonic()
+            while not stop.is_set():
+                schedule.apply_due(swarm, time.monotonic() - started)
+                stop.wait(0.05)
+        finally:
+            swarm.stop()
     for cf in swarm.crazyflies:
         counters = {k: v for k, v in cf.stats.as_dict().items() if k != "by_port"}
         print(f"{cf.name}: " + ", ".join(f"{k} {v}" for k, v in counters.items()), file=sys.stderr)
