@@ -7,7 +7,8 @@ A residual acts on one of two things the controller computes (`ResidualSpec.acts
 
 `base` is the classical search-and-track controller tuned to the sensor's noise, `residual` the actor's
 tanh output in [-1, 1]^2 and `scale` the residual range (a force, or a goal offset in workspace units).
-The actor's last layer starts at zero, so an untrained residual policy acts exactly as its base. `compose`
+The actor's last layer starts at zero, so an untrained residual policy acts exactly as its base. A goal-seeing
+actor (docs/policy.md §5.3) also reads the base's plan of the step, which the forces then fly. `compose`
 (the force sum) and `ResidualSpec.decision` (what the critic learns the value of) are the one implementation,
 used by the trainer's update (on torch tensors), its experience collection and evaluation, and the exported
 policy's runtime in evaluation and flight (`ResidualActions`, on numpy arrays); the shield (policy/shield.py)

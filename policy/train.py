@@ -29,6 +29,8 @@ value before the actor moves. With `residual_on = "goal"` the residual moves the
 residual_scale * pi(o, v) in workspace units, and the controller's steering flies the moved goal: the critic
 then learns the value of the offset (the buffer's action; ResidualSpec.decision), its label is the zero offset
 (the controller's own goal), and the imitation term is a penalty on the offset's size (docs/policy.md §5.2).
+With `goal_input` the actor and the critic also read the base's plan of each state (its goal relative to the agent,
+and whether it tracks), stored with the observation: pi(o, v, g) (docs/policy.md §5.3).
 """
 
 from __future__ import annotations
