@@ -9,6 +9,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from cfswarm.mocap.emulator import free_udp_port_range
 
 
@@ -25,13 +27,20 @@ def _ping(port: int) -> bool:
         s.close()
 
 
+def _as_a_background_job(*argv: str) -> list[str]:
+    """The command line started as a script's `cmd &` starts it (a shell without job control: make, CI): with
+    SIGINT ignored, which exec keeps (docs/flight-operations.md §7)."""
+    command = [sys.executable, "-m", "cfswarm", *argv]
+    exec_ignoring_sigint = (
+        "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); os.execv(sys.argv[1], sys.argv[1:])"
+    )
+    return [sys.executable, "-c", exec_ignoring_sigint, *command]
+
+
 def test_serves_count_crazyflies_prints_uris_and_stops_on_interrupt():
     base = free_udp_port_range(3)
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "cfswarm",
+        _as_a_background_job(
             "virtual-swarm",
             "--count",
             "3",
@@ -43,7 +52,7 @@ def test_serves_count_crazyflies_prints_uris_and_stops_on_interrupt():
             "2",
             "--at",
             "0.5:1:outage=1",
-        ],
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -56,9 +65,27 @@ def test_serves_count_crazyflies_prints_uris_and_stops_on_interrupt():
         assert not _ping(base + 1)  # the scheduled outage
         assert _ping(base)
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGINT)  # inherited ignored: the command's own handler must still stop it
         out, err = proc.communicate(timeout=10)
-    assert proc.returncode in (0, 130), err
+    assert proc.returncode == 0, err
+    assert "cf2: " in err and "Traceback" not in err  # it closed the swarm and printed its counters
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=lambda s: s.name)
+def test_a_service_manager_or_a_closed_terminal_stops_it_too(signum):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cfswarm", "virtual-swarm", "--count", "1", "--base-port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout.readline().startswith("cf1 udp://127.0.0.1:")
+    finally:
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "cf1: " in err and "Traceback" not in err
 
 
 def test_bad_fault_option_names_the_problem():

@@ -92,7 +92,7 @@ def test_virtual_swarm_shares_its_radios_and_names_them_as_a_config_would():
     finally:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=10)
-    assert proc.returncode in (0, 130), err
+    assert proc.returncode == 0, err
     radio1 = next(line for line in err.splitlines() if line.startswith("radio1:"))
     assert "broadcasts 1," in radio1 and "crazyflies 2" in radio1
     cf5 = next(line for line in err.splitlines() if line.startswith("cf5:"))
