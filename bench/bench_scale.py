@@ -47,7 +47,6 @@ from cfswarm.deploy.radio.factory import VehicleSwarm
 from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.streaming import SetpointKind
 from cfswarm.deploy.station.virtual_lab import VirtualLab
-from cfswarm.deploy.virtual import localization
 from cfswarm.mocap.truth import TruthBoard
 
 
@@ -101,19 +100,23 @@ class PoseStamps:
         context = context or mp.get_context("spawn")
         self.keys = context.RawArray("q", POSE_SLOTS)
         self.stamps = context.RawArray("q", POSE_SLOTS)
+        self.forwarded = context.RawArray("q", POSE_SLOTS)  # when the forwarder handed it on (the station's hop)
 
     @staticmethod
     def key(index: int, position) -> int:
         return hash((index, *(round(v * 1000.0) for v in position)))  # a tuple of ints hashes alike in every process
 
-    def note(self, index: int, position, t_ns: int) -> None:
+    def note(self, index: int, position, t_ns: int, forwarded_ns: int) -> None:
         key = self.key(index, position)
-        self.stamps[key % POSE_SLOTS] = t_ns  # the stamp first: a reader that sees the key sees its stamp
+        self.stamps[key % POSE_SLOTS] = t_ns  # the stamps first: a reader that sees the key sees its stamps
+        self.forwarded[key % POSE_SLOTS] = forwarded_ns
         self.keys[key % POSE_SLOTS] = key
 
-    def stamp_of(self, index: int, position) -> int | None:
+    def stamp_of(self, index: int, position) -> tuple[int, int] | None:
+        """(its frame's receipt, its forwarding) in ns, or None."""
         key = self.key(index, position)
-        return self.stamps[key % POSE_SLOTS] if self.keys[key % POSE_SLOTS] == key else None
+        slot = key % POSE_SLOTS
+        return (self.stamps[slot], self.forwarded[slot]) if self.keys[slot] == key else None
 
 
 class FrameClock:
@@ -137,8 +140,10 @@ class FrameClock:
             def stamping(forwarder, updated_agents, _forward=forward):
                 updated = list(updated_agents)
                 index = {agent: k for k, agent in enumerate(forwarder.tracker.agents)}  # the config's order
+                forwarded_ns = time.monotonic_ns()
                 for agent in updated:
-                    self.stamps.note(index[agent], forwarder.tracker.latest_pose(agent)[0], self.value.value)
+                    position = forwarder.tracker.latest_pose(agent)[0]
+                    self.stamps.note(index[agent], position, self.value.value, forwarded_ns)
                 return _forward(forwarder, updated)
 
             kind.forward_frame, kind.forward = noting, stamping
@@ -152,42 +157,88 @@ class _Box:
     value = 0
 
 
-class PoseAges:
-    """Wraps each virtual Crazyflie's localization handler: when it applies its own pose, how old the newest
-    frame the station tracked was (`frame_ns`, a FrameClock's value), and how old the pose's own frame was
-    (`stamps`, a FrameClock's PoseStamps; None where it was not found)."""
+HOPS = ("station", "to radio", "socket", "radio queue", "fan-out")
 
-    def __init__(self, crazyflies, frame_ns, stamps: PoseStamps):
+
+class PoseAges:
+    """Wraps the virtual swarm's estimator: when a Crazyflie applies its own pose, how old the newest frame the station
+    tracked was (`frame_ns`, a FrameClock's value), and how old the pose's own frame was (`stamps`, a FrameClock's
+    PoseStamps; None where it was not found). For a broadcast pose also where that time went (HOPS, ms): the frame's
+    receipt to the forwarder handing the pose on (station), to the kernel's arrival stamp at the virtual radio's
+    socket (the radio worker, its pipe and loopback: to radio), to the swarm's loop reading it (socket), to the radio's
+    service that delivered it (its budget's queue and the loop's turn: radio queue), to this Crazyflie applying it
+    (the Crazyflies served before it in that delivery: fan-out). Each Crazyflie's broadcast handler is wrapped only
+    to note which packet it is handling: the wrappers decode nothing, so the measurement adds little to the loop it
+    measures (an earlier version decoded every broadcast a second time for each Crazyflie)."""
+
+    def __init__(self, swarm, frame_ns, stamps: PoseStamps):
         self.frame_ns, self.stamps = frame_ns, stamps
         self.ages_ms: list[float] = []
         self.own_ages_ms: list[float | None] = []
-        self.counts = [0] * len(crazyflies)
+        self.hops_ms: list[tuple[float, ...]] = []
+        self.counts = [0] * len(swarm.crazyflies)
         self._lock = threading.Lock()
-        for index, cf in enumerate(crazyflies):
-            original = cf._localization
+        self._arrivals: dict[bytes, tuple[float, float]] = {}  # broadcast payload -> (kernel arrival, read), s
+        self._serving_s = 0.0  # when the radio service now delivering began
+        self._payload: bytes | None = None  # the localization packet being handled now
+        for cf in swarm.crazyflies:
+            original = cf.on_broadcast
 
-            def timed(channel, payload, now, _original=original, _index=index, _cf=cf):
-                _original(channel, payload, now)
-                pose = localization.decode(channel, payload, _cf.radio_id)
-                if isinstance(pose, localization.ExternalPosition):
-                    self._applied(_index, pose.position)  # its own entry: the firmware applied a pose
+            def noting(broadcast, now, _original=original):
+                self._payload = broadcast.data[1:]
+                try:
+                    _original(broadcast, now)
+                finally:
+                    self._payload = None
 
-            cf._localization = timed
+            cf.on_broadcast = noting
+        for radio in swarm.radios:
+            broadcast, service = radio.broadcast, radio.service
+
+            def arrived(data, now, _broadcast=broadcast):
+                self._arrivals[bytes(data[1:])] = (now, time.monotonic())
+                if len(self._arrivals) > 4096:
+                    del self._arrivals[next(iter(self._arrivals))]
+                _broadcast(data, now)
+
+            def serving(now, _service=service):
+                self._serving_s = time.monotonic()
+                _service(now)
+
+            radio.broadcast, radio.service = arrived, serving
+        measure = swarm.estimator.measure_position
+
+        def applied(index, position, std_dev):
+            measure(index, position, std_dev)
+            self._applied(index, position)
+
+        swarm.estimator.measure_position = applied
 
     def _applied(self, index: int, position) -> None:
-        now_ns, frame_ns, own_ns = time.monotonic_ns(), self.frame_ns.value, self.stamps.stamp_of(index, position)
-        if frame_ns:
-            with self._lock:
-                self.ages_ms.append((now_ns - frame_ns) / 1e6)
-                self.own_ages_ms.append(None if own_ns is None else (now_ns - own_ns) / 1e6)
-                self.counts[index] += 1
+        now_ns, frame_ns, own = time.monotonic_ns(), self.frame_ns.value, self.stamps.stamp_of(index, position)
+        if not frame_ns:
+            return
+        hops = None
+        received = self._arrivals.get(self._payload) if self._payload is not None else None
+        if own is not None and received is not None:
+            (own_ns, forwarded_ns), (arrival_s, read_s) = own, received
+            marks_s = (own_ns / 1e9, forwarded_ns / 1e9, arrival_s, read_s, self._serving_s, now_ns / 1e9)
+            hops = tuple(1e3 * (b - a) for a, b in zip(marks_s, marks_s[1:]))
+        with self._lock:
+            self.ages_ms.append((now_ns - frame_ns) / 1e6)
+            self.own_ages_ms.append(None if own is None else (now_ns - own[0]) / 1e6)
+            if hops is not None:
+                self.hops_ms.append(hops)
+            self.counts[index] += 1
 
-    def take(self) -> tuple[list[int], list[float], list[float | None]]:
-        """Counts so far, and the ages since the last take: against the newest frame, and against its own."""
+    def take(self) -> tuple[list[int], list[float], list[float | None], list[tuple[float, ...]]]:
+        """Counts so far, and since the last take: the ages against the newest frame and against its own, and the
+        hops of those broadcast poses whose packet was found."""
         with self._lock:
             ages, self.ages_ms = self.ages_ms, []
             own, self.own_ages_ms = self.own_ages_ms, []
-            return list(self.counts), ages, own
+            hops, self.hops_ms = self.hops_ms, []
+            return list(self.counts), ages, own, hops
 
 
 class InProcessLab:
@@ -200,11 +251,12 @@ class InProcessLab:
         lab = self._lab.__enter__()
         self.cfg, self.emulator_pid = lab.cfg, lab.emulator._process.pid
         self.clock = FrameClock()
-        self._ages = PoseAges(lab.swarm.crazyflies, self.clock.value, self.clock.stamps)
+        self._ages = PoseAges(lab.swarm, self.clock.value, self.clock.stamps)
         self.radio_stats = lab.swarm.radio_stats
+        self.lab_pid = None  # the station's own process
         return self
 
-    def poses(self) -> tuple[list[int], list[float], list[float | None]]:
+    def poses(self) -> tuple[list[int], list[float], list[float | None], list[tuple[float, ...]]]:
         return self._ages.take()
 
     def __exit__(self, *exc) -> None:
@@ -229,10 +281,13 @@ def _serve_swarm(spec: dict, truth_block: str, frame_ns, stamps: PoseStamps, con
         radios=spec["radios"],
         radio_profile=spec["profile"],
         radio_ids=spec["ids"],
-    ).start()
+    )
+    if spec["loop_profile"]:
+        _profile_loop(swarm, spec["loop_profile"])
+    swarm.start()
     if spec["freeze"]:  # as the station freezes its own (docs/radio-model.md §12): no full collection stops the swarm
         gc.freeze()
-    ages = PoseAges(swarm.crazyflies, frame_ns, stamps)
+    ages = PoseAges(swarm, frame_ns, stamps)
     conn.send((swarm.uris, swarm.broadcast_uris))
     try:
         answers = {
@@ -248,16 +303,36 @@ def _serve_swarm(spec: dict, truth_block: str, frame_ns, stamps: PoseStamps, con
         board.close()
 
 
+def _profile_loop(swarm, path: str) -> None:
+    """Runs the swarm's event loop under cProfile and writes its statistics to `path` when it ends (pstats format;
+    `python -m pstats PATH`). cProfile slows the loop it profiles: its figures say where the time goes, not how much."""
+    import cProfile
+
+    run = swarm._run
+
+    def profiled() -> None:
+        profiler = cProfile.Profile()
+        profiler.enable()
+        try:
+            run()
+        finally:
+            profiler.disable()
+            profiler.dump_stats(path)
+
+    swarm._run = profiled
+
+
 class ProcessLab:
     """The same lab with the virtual swarm in a child process (the NatNet emulator is one already): only the
     station, its cflib links and the recorder share the station's process. Addresses as VirtualLab gives them.
     `pose_ages`: time each pose applied against the newest forwarded frame (wraps forward_frame while open; the
     swarm test flies without it). The queries may come from the station's threads: one at a time on the pipe."""
 
-    def __init__(self, cfg, pose_ages: bool = True, freeze: bool = True):
+    def __init__(self, cfg, pose_ages: bool = True, freeze: bool = True, loop_profile: str | None = None):
         self.source_cfg = cfg
         self._pose_ages = pose_ages
         self._freeze = freeze
+        self._loop_profile = loop_profile
         self._pipe_lock = threading.Lock()
 
     def __enter__(self) -> "ProcessLab":
@@ -282,11 +357,13 @@ class ProcessLab:
             "ids": [address_byte(v) for v in vehicles],
             "profile": profile_for(cfg.radio),
             "freeze": self._freeze,
+            "loop_profile": self._loop_profile,
         }
         self._process = context.Process(
             target=_serve_swarm, args=(spec, self._board.block_name, self._frame_ns, self._stamps, child), daemon=True
         )
         self._process.start()
+        self.lab_pid = self._process.pid
         uris, broadcast = self._conn.recv()
         self._emulator = EmulatorProcess(EmulatorConfig.on_free_ports(), self._board).start()
         self.emulator_pid = self._emulator._process.pid
@@ -308,7 +385,7 @@ class ProcessLab:
     def radio_stats(self) -> list[dict]:
         return self._ask("radios")
 
-    def poses(self) -> tuple[list[int], list[float], list[float | None]]:
+    def poses(self) -> tuple[list[int], list[float], list[float | None], list[tuple[float, ...]]]:
         return self._ask("poses")
 
     def broadcasts_heard(self) -> list[int]:
@@ -401,7 +478,7 @@ def _cpu_s(pid: int | None = None) -> float:
 def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen: bool = True) -> dict:
     """One flight of `cfg` on `lab_type(cfg)`; `frozen` False: the station's loop runs with its set-up back in the
     garbage collector's reach, as before the flight froze it (the lab's part is lab_type's: ProcessLab's freeze)."""
-    tick_ms, plan_ms, mission, mission_ages, own_ages = [], [], {}, [], []
+    tick_ms, plan_ms, mission, mission_ages, own_ages, mission_hops = [], [], {}, [], [], []
     worker_pids: list[int] = []  # [radio] workers = "per-radio": the radio workers' processes
 
     def workers_cpu() -> float:
@@ -416,21 +493,23 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
             if any(s.kind is SetpointKind.VELOCITY for s in output.setpoints):
                 tick_ms.append((done_ns - output.t_ns) / 1e6)
                 if "start" not in mission:  # the mission's streaming: from here the rates count
-                    counts, _, _ = lab.poses()
+                    counts, _, _, _ = lab.poses()
                     mission.update(
                         start=time.monotonic(),
                         counts=counts,
                         radios=lab.radio_stats(),
                         cpu=_cpu_s(),
                         emulator_cpu=_cpu_s(lab.emulator_pid),
+                        lab_cpu=_cpu_s(lab.lab_pid) if lab.lab_pid else np.nan,
                         threads=_threads_cpu_s(),
                         sampled_ns=done_ns,
                         workers_cpu=workers_cpu(),
                     )
                 if mission["sampled_ns"] < done_ns - 500_000_000:  # snapshots cost the loop: twice a second
-                    counts, ages, own = lab.poses()
+                    counts, ages, own, hops = lab.poses()
                     mission_ages.extend(ages)
                     own_ages.extend(own)
+                    mission_hops.extend(hops)
                     mission.update(
                         sampled_ns=done_ns,
                         end=time.monotonic(),
@@ -438,6 +517,7 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
                         end_radios=lab.radio_stats(),
                         end_cpu=_cpu_s(),
                         end_emulator_cpu=_cpu_s(lab.emulator_pid),
+                        end_lab_cpu=_cpu_s(lab.lab_pid) if lab.lab_pid else np.nan,
                         end_threads=_threads_cpu_s(),
                         end_workers_cpu=workers_cpu(),
                     )
@@ -514,6 +594,8 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
         "tick_p99": np.percentile(tick_ms, 99),
         "cpu": (mission["end_cpu"] - mission["cpu"]) / seconds,
         "emulator_cpu": (mission["end_emulator_cpu"] - mission["emulator_cpu"]) / seconds,
+        "lab_cpu": (mission["end_lab_cpu"] - mission["lab_cpu"]) / seconds,
+        "hops": hop_figures(mission_hops),
         "workers_cpu": (mission["end_workers_cpu"] - mission["workers_cpu"]) / seconds,
         "landed": sum(m == "landed" for m in summary.final_modes.values()),
         "agents": len(cfg.vehicles),
@@ -523,6 +605,23 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
         "own_matched": len(matched) / max(len(own_ages), 1),
         "collection_ms": collection_ms,
         "full_collections_ms": [1e3 * seconds for seconds in pauses.within(mission["start"], mission["end"])],
+    }
+
+
+def hop_figures(hops: list[tuple[float, ...]]) -> dict:
+    """Per hop (HOPS) p50 and p99 over the broadcast poses, and each hop's mean over the slowest 1 % of them by their
+    sum (where the tail's time goes), ms; the share of the poses these cover is the caller's."""
+    if not hops:
+        return {}
+    table = np.array(hops)
+    total = table.sum(axis=1)
+    tail = table[total >= np.percentile(total, 99)]
+    return {
+        "count": len(hops),
+        "p50": np.percentile(table, 50, axis=0),
+        "p99": np.percentile(table, 99, axis=0),
+        "tail": tail.mean(axis=0),
+        "total_p99": np.percentile(total, 99),
     }
 
 
@@ -553,6 +652,11 @@ def main() -> None:
         help="frozen: the station (and --lab-process's swarm) fly with their set-up frozen out of the garbage "
         "collector, as the station does; as-before: neither is (a full collection can stop them mid-flight); the radio "
         "workers freeze theirs either way",
+    )
+    parser.add_argument(
+        "--profile-lab",
+        metavar="PATH",
+        help="with --lab-process: profile the virtual swarm's event loop (cProfile, slows it) into PATH.N, one per flight",
     )
     parser.add_argument(
         "--workers",
@@ -588,7 +692,13 @@ def main() -> None:
                         cfg,
                         folder / f"scale_{index}_{row}_{positions}_{workers}_{collector}.mcap",
                         folder / "toc",
-                        functools.partial(ProcessLab, freeze=frozen) if args.lab_process else InProcessLab,
+                        functools.partial(
+                            ProcessLab,
+                            freeze=frozen,
+                            loop_profile=f"{args.profile_lab}.{index}" if args.profile_lab else None,
+                        )
+                        if args.lab_process
+                        else InProcessLab,
                         frozen,
                     )
                 except (LinkError, RuntimeError) as error:  # a connect or preflight that failed: the next rows fly
@@ -618,6 +728,17 @@ def main() -> None:
                     ),
                     flush=True,
                 )
+                if hops := r["hops"]:
+                    print(
+                        f"       lab process CPU {r['lab_cpu']:.0%}; own-frame pose age by hop over "
+                        f"{hops['count']} broadcast poses, p50 / p99 (mean of the slowest 1 %) ms: "
+                        + ", ".join(
+                            f"{name} {p50:.1f} / {p99:.1f} ({tail:.1f})"
+                            for name, p50, p99, tail in zip(HOPS, hops["p50"], hops["p99"], hops["tail"])
+                        )
+                        + f"; their sum p99 {hops['total_p99']:.1f}",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

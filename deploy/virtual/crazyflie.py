@@ -99,15 +99,37 @@ def stamp_arrivals(sock: socket.socket) -> None:
 def receive_stamped(sock: socket.socket, now: float) -> tuple[bytes, tuple[str, int], float]:
     """One datagram and when the kernel received it, on the monotonic clock. A loop that wakes late then
     still sees when each packet really arrived, so a shared radio queues the packets of a stall as they
-    came, not all at once."""
+    came, not all at once. `now` (the loop turn's time) is returned where the kernel gave no stamp."""
     data, ancillary, _flags, address = sock.recvmsg(2048, socket.CMSG_SPACE(_TIMESPEC.size))
     for level, kind, value in ancillary:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
             seconds, nanoseconds = _TIMESPEC.unpack_from(value)
-            waited = time.time() - (seconds + nanoseconds * 1e-9)
+            # How long it waited, from this read: counted from the turn's start instead, a busy turn dated every
+            # packet read late in it too early by the time the turn had taken (under load, by tens of ms).
+            read, waited = time.monotonic(), time.time() - (seconds + nanoseconds * 1e-9)
             # The stamp is wall-clock time: a clock step must not date a packet far back (its session would expire).
-            return data, address, now - min(max(waited, 0.0), MAX_STAMP_AGE_S)
+            return data, address, read - min(max(waited, 0.0), MAX_STAMP_AGE_S)
     return data, address, now
+
+
+@dataclass
+class Broadcast:
+    """One broadcast datagram as every Crazyflie of its radio hears it, decoded once for all of them: `packet` is None
+    for one the firmware drops unread (empty, longer than a CRTP packet, a null packet), `entries` a packed pose
+    packet's entries by radio id (localization.packed_entries), else None. At 49 Crazyflies on 3 radios the radio
+    delivers about 25,000 broadcasts a second; decoding each once per Crazyflie had been the swarm process's largest
+    cost (BENCHMARKS.md, swarm scale)."""
+
+    data: bytes
+    packet: Packet | None = field(init=False)
+    entries: dict[int, tuple[localization.ExternalPosition, ...]] | None = field(init=False)
+
+    def __post_init__(self) -> None:
+        valid = 0 < len(self.data) <= MAX_DATAGRAM and not is_null_header(self.data[0])
+        self.packet = Packet.decode(self.data) if valid else None
+        self.entries = None
+        if self.packet is not None and self.packet.port == Port.LOCALIZATION and self.packet.payload:
+            self.entries = localization.packed_entries(self.packet.channel, self.packet.payload)
 
 
 class VirtualCrazyflie:
@@ -552,7 +574,18 @@ class VirtualCrazyflie:
         return head + bytes((ret,))
 
     def _localization(self, channel: int, payload: bytes, now: float) -> None:
-        message = localization.decode(channel, payload, own_id=self.radio_id)
+        entries = localization.packed_entries(channel, payload)
+        if entries is not None:
+            self._own_entries(entries, now)
+        else:
+            self._apply_localization(localization.decode(channel, payload), now)
+
+    def _own_entries(self, entries: dict[int, tuple[localization.ExternalPosition, ...]], now: float) -> None:
+        """A packed packet: the entries with this Crazyflie's id, in order; the others are its neighbours'."""
+        for pose in entries.get(self.radio_id, ()):
+            self._apply_localization(pose, now)
+
+    def _apply_localization(self, message, now: float) -> None:
         if isinstance(message, localization.LegacyEmergency):
             if message.watchdog:
                 self.supervisor.feed_emergency_watchdog(now)
@@ -614,16 +647,19 @@ class VirtualCrazyflie:
     def transmit_over_radio(self, data: bytes, address: tuple[str, int]) -> None:
         self._send_raw(data, address)
 
-    def on_broadcast(self, data: bytes, now: float) -> None:
+    def on_broadcast(self, broadcast: Broadcast, now: float) -> None:
         """A broadcast of its radio: never acknowledged, no session (F radiolink.c RAW_BROADCAST puts it in the
         same CRTP queue as a unicast packet, docs/radio-model.md §11). Served: localization (every vehicle reads
         the packed entries and keeps its own; the legacy emergency stop), the setpoint ports, the high-level
         commander (its group mask decides) and the supervisor's commands. A reply the firmware queues (the
         high-level status) rides on the next acknowledgement of its link: here, to each session it has."""
         self.stats.broadcasts += 1
-        if not data or len(data) > MAX_DATAGRAM or is_null_header(data[0]) or self.power is not platform.Power.ON:
+        if broadcast.packet is None or self.power is not platform.Power.ON:
             return
-        pk = Packet.decode(data)
+        if broadcast.entries is not None:  # packed poses, the bulk of a swarm's broadcasts: decoded once per radio
+            self._own_entries(broadcast.entries, now)
+            return
+        pk = broadcast.packet
         if pk.port not in BROADCAST_PORTS or not pk.payload:
             self._bad("unknown_port", f"broadcast on port {pk.port} channel {pk.channel}")
             return

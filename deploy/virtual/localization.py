@@ -24,8 +24,9 @@ class LegacyEmergency:
     watchdog: bool  # False: stop now; True: keep-alive
 
 
-def decode(channel: int, payload: bytes, own_id: int) -> ExternalPosition | LegacyEmergency | None:
-    """One localization packet; None for one this vehicle ignores (LPS, Lighthouse, another id)."""
+def decode(channel: int, payload: bytes) -> ExternalPosition | LegacyEmergency | None:
+    """One localization packet addressed to this vehicle alone; None for one it ignores (LPS, Lighthouse). Packed
+    packets, which address several vehicles, are `packed_entries`'."""
     if channel == EXTPOS_CHANNEL and len(payload) >= 12:
         return ExternalPosition(struct.unpack_from("<fff", payload))
     if channel == GENERIC_CHANNEL:
@@ -33,21 +34,29 @@ def decode(channel: int, payload: bytes, own_id: int) -> ExternalPosition | Lega
         if kind == TYPE_EXT_POSE and len(payload) >= 29:
             x, y, z, qx, qy, qz, qw = struct.unpack_from("<7f", payload, 1)
             return ExternalPosition((x, y, z), (qx, qy, qz, qw))
-        if kind == TYPE_EXT_POSE_PACKED:
-            return _packed_pose(payload[1:], own_id)
         if kind in (TYPE_EMERGENCY_STOP, TYPE_EMERGENCY_STOP_WATCHDOG):
             return LegacyEmergency(kind == TYPE_EMERGENCY_STOP_WATCHDOG)
+    return None
+
+
+def packed_entries(channel: int, payload: bytes) -> dict[int, tuple[ExternalPosition, ...]] | None:
+    """The entries of a packed external position (channel 2) or pose (generic type 9) packet by the radio id each
+    one addresses, in order; None for any other packet. A Crazyflie applies every entry with its own id and no other
+    (F crtp_localization_service.c, extPositionPackedHandler and extPosePackedHandler), so one decoding serves all the
+    Crazyflies that hear a broadcast (deploy/virtual/radio.py)."""
     if channel == EXTPOS_PACKED_CHANNEL:
-        for offset in range(0, len(payload) - 6, 7):
-            ident, x, y, z = struct.unpack_from("<Bhhh", payload, offset)
-            if ident == own_id:
-                return ExternalPosition((x / 1000.0, y / 1000.0, z / 1000.0))
-    return None
+        body, size, item = payload, 7, _PACKED_POSITION
+    elif channel == GENERIC_CHANNEL and payload[:1] == bytes((TYPE_EXT_POSE_PACKED,)):
+        body, size, item = payload[1:], 11, _PACKED_POSE
+    else:
+        return None
+    entries: dict[int, tuple[ExternalPosition, ...]] = {}
+    for values in item.iter_unpack(body[: len(body) - len(body) % size]):
+        ident, x, y, z = values[:4]
+        quaternion = decompress_quaternion(values[4]) if len(values) == 5 else None
+        entries[ident] = (*entries.get(ident, ()), ExternalPosition((x / 1000.0, y / 1000.0, z / 1000.0), quaternion))
+    return entries
 
 
-def _packed_pose(body: bytes, own_id: int) -> ExternalPosition | None:
-    for offset in range(0, len(body) - 10, 11):
-        ident, x, y, z, quat = struct.unpack_from("<BhhhI", body, offset)
-        if ident == own_id:
-            return ExternalPosition((x / 1000.0, y / 1000.0, z / 1000.0), decompress_quaternion(quat))
-    return None
+_PACKED_POSITION = struct.Struct("<Bhhh")
+_PACKED_POSE = struct.Struct("<BhhhI")

@@ -22,7 +22,7 @@ import socket
 from dataclasses import asdict, dataclass, field, replace
 
 from cfswarm.deploy.radio.crazyradio import RadioProfile
-from cfswarm.deploy.virtual.crazyflie import MAX_DATAGRAM, READS_PER_TURN, receive_stamped
+from cfswarm.deploy.virtual.crazyflie import MAX_DATAGRAM, READS_PER_TURN, Broadcast, receive_stamped
 from cfswarm.deploy.virtual.crtp import Port
 
 logger = logging.getLogger(__name__)
@@ -181,8 +181,9 @@ class VirtualRadio:
                 self._account(arrived, now, cost, stream)
                 stats.broadcasts += 1
                 stats.command_broadcasts += data[0] >> 4 != Port.LOCALIZATION
+                heard = Broadcast(data)  # decoded once: every Crazyflie of the radio hears the same packet
                 for member in self._members:
-                    member.crazyflie.on_broadcast(data, now)
+                    member.crazyflie.on_broadcast(heard, now)
                 continue
             member_index = self._next_member()
             member = self._members[member_index]

@@ -316,12 +316,12 @@ class VirtualSwarm:
             self._publish_truth()
 
     def _publish_truth(self) -> None:
-        quats = self.physics.quaternions()
-        positions = self.physics.position
+        # Plain floats in one conversion per array: element by element, this had cost a tenth of the loop at 49.
+        positions, quats = self.physics.position.tolist(), self.physics.quaternions().tolist()
         self._truth_board.write(
             {
-                name: BodyPose(tuple(float(v) for v in positions[i]), tuple(float(v) for v in quats[i]), True)
-                for i, name in enumerate(self.body_names)
+                name: BodyPose(tuple(position), tuple(quat), True)
+                for name, position, quat in zip(self.body_names, positions, quats)
             }
         )
 

@@ -10,6 +10,7 @@ import pytest
 from cfswarm.deploy.pose_forwarding import BroadcastPoseForwarder
 from cfswarm.deploy.radio.broadcast import UdpBroadcaster, encode_poses, encode_positions
 from cfswarm.deploy.virtual import VirtualSwarm, localization
+from cfswarm.deploy.virtual.crazyflie import Broadcast
 from cfswarm.mocap.frame import BodyPose, MocapFrame
 from cfswarm.mocap.tracker import Tracker
 
@@ -42,11 +43,26 @@ def test_the_virtual_firmware_reads_its_own_entry_of_a_packed_pose():
     packet = encode_poses([(3, (0.1, 0.2, 0.3), (0.0, 0.0, half, half)), (4, (-1.0, 2.0, 0.5), (0.0, 0.0, 0.0, 1.0))])[
         0
     ]
-    mine = localization.decode(packet[0] & 3, packet[1:], own_id=4)
-    assert mine.position == pytest.approx((-1.0, 2.0, 0.5))
-    other = localization.decode(packet[0] & 3, packet[1:], own_id=3)
-    assert other.quaternion == pytest.approx((0.0, 0.0, half, half), abs=2e-3)
-    assert localization.decode(packet[0] & 3, packet[1:], own_id=5) is None
+    entries = localization.packed_entries(packet[0] & 3, packet[1:])
+    assert sorted(entries) == [3, 4] and all(len(own) == 1 for own in entries.values())
+    assert entries[4][0].position == pytest.approx((-1.0, 2.0, 0.5))
+    assert entries[3][0].quaternion == pytest.approx((0.0, 0.0, half, half), abs=2e-3)
+
+
+def test_a_crazyflie_applies_every_entry_with_its_id_in_order_and_none_other():
+    """F's packed handlers loop over all the items and enqueue each one that carries the Crazyflie's id."""
+    packet = encode_positions([(2, (0.1, 0.0, 0.0)), (1, (0.5, 0.0, 0.0)), (2, (0.2, 0.0, 0.0))])[0]
+    with VirtualSwarm(count=1, base_port=0, radio_ids=[2]) as swarm:
+        cf = swarm.crazyflies[0]
+        applied = []
+        measure = swarm.estimator.measure_position
+        swarm.estimator.measure_position = lambda i, p, s: (applied.append(tuple(p)), measure(i, p, s))
+        cf.call_soon(lambda now: cf.on_broadcast(Broadcast(packet), now))
+        swarm._wake()
+        assert swarm.wait_until(lambda: len(applied) == 2, 1.0), applied
+    assert applied == [pytest.approx((0.1, 0.0, 0.0)), pytest.approx((0.2, 0.0, 0.0))]
+    assert cf.last_ext_position.tolist() == pytest.approx([0.2, 0.0, 0.0])
+    assert Broadcast(b"").packet is None and Broadcast(bytes((0xF3,))).packet is None  # dropped unread
 
 
 def test_broadcast_forwarder_reaches_every_crazyflie_of_its_radio():
