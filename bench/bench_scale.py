@@ -157,7 +157,7 @@ class _Box:
     value = 0
 
 
-HOPS = ("station", "to radio", "socket", "radio queue", "fan-out")
+HOPS = ("station", "to radio", "socket", "radio budget", "loop late", "fan-out")
 
 
 class PoseAges:
@@ -165,11 +165,12 @@ class PoseAges:
     tracked was (`frame_ns`, a FrameClock's value), and how old the pose's own frame was (`stamps`, a FrameClock's
     PoseStamps; None where it was not found). For a broadcast pose also where that time went (HOPS, ms): the frame's
     receipt to the forwarder handing the pose on (station), to the kernel's arrival stamp at the virtual radio's
-    socket (the radio worker, its pipe and loopback: to radio), to the swarm's loop reading it (socket), to the radio's
-    service that delivered it (its budget's queue and the loop's turn: radio queue), to this Crazyflie applying it
-    (the Crazyflies served before it in that delivery: fan-out). Each Crazyflie's broadcast handler is wrapped only
-    to note which packet it is handling: the wrappers decode nothing, so the measurement adds little to the loop it
-    measures (an earlier version decoded every broadcast a second time for each Crazyflie)."""
+    socket (the radio worker, its pipe and loopback: to radio), to the swarm's loop reading it (socket), to the start
+    of its transaction as the radio's budget schedules it (radio budget: the packets before it; 0 when it could start
+    on arrival), to the radio's service that delivered it (how late the loop came to it: loop late), to this
+    Crazyflie applying it (the Crazyflies served before it in that delivery: fan-out). Each Crazyflie's broadcast
+    handler is wrapped only to note which packet it is handling: the wrappers decode nothing, so the measurement adds
+    little to the loop it measures (an earlier version decoded every broadcast a second time for each Crazyflie)."""
 
     def __init__(self, swarm, frame_ns, stamps: PoseStamps):
         self.frame_ns, self.stamps = frame_ns, stamps
@@ -180,6 +181,7 @@ class PoseAges:
         self._lock = threading.Lock()
         self._arrivals: dict[bytes, tuple[float, float]] = {}  # broadcast payload -> (kernel arrival, read), s
         self._serving_s = 0.0  # when the radio service now delivering began
+        self._started_s = 0.0  # when the radio's budget let the transaction now delivered start
         self._payload: bytes | None = None  # the localization packet being handled now
         for cf in swarm.crazyflies:
             original = cf.on_broadcast
@@ -193,7 +195,7 @@ class PoseAges:
 
             cf.on_broadcast = noting
         for radio in swarm.radios:
-            broadcast, service = radio.broadcast, radio.service
+            broadcast, service, account = radio.broadcast, radio.service, radio._account
 
             def arrived(data, now, _broadcast=broadcast):
                 self._arrivals[bytes(data[1:])] = (now, time.monotonic())
@@ -205,7 +207,11 @@ class PoseAges:
                 self._serving_s = time.monotonic()
                 _service(now)
 
-            radio.broadcast, radio.service = arrived, serving
+            def accounting(arrival, now, cost, stream, _account=account, _radio=radio):
+                self._started_s = max(_radio._busy_until, arrival)  # as _account schedules it
+                _account(arrival, now, cost, stream)
+
+            radio.broadcast, radio.service, radio._account = arrived, serving, accounting
         measure = swarm.estimator.measure_position
 
         def applied(index, position, std_dev):
@@ -222,7 +228,8 @@ class PoseAges:
         received = self._arrivals.get(self._payload) if self._payload is not None else None
         if own is not None and received is not None:
             (own_ns, forwarded_ns), (arrival_s, read_s) = own, received
-            marks_s = (own_ns / 1e9, forwarded_ns / 1e9, arrival_s, read_s, self._serving_s, now_ns / 1e9)
+            started_s = max(self._started_s, read_s)
+            marks_s = (own_ns / 1e9, forwarded_ns / 1e9, arrival_s, read_s, started_s, self._serving_s, now_ns / 1e9)
             hops = tuple(1e3 * (b - a) for a, b in zip(marks_s, marks_s[1:]))
         with self._lock:
             self.ages_ms.append((now_ns - frame_ns) / 1e6)

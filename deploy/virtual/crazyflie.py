@@ -172,6 +172,9 @@ class VirtualCrazyflie:
         self.commander = SetpointArbiter()
         self.high_level = HighLevelCommander()
         self.supervisor = Supervisor(auto_arm=not require_arming)
+        self._targets_of: tuple | None = (
+            None  # (setpoint, level_out, motors_on) this vehicle's targets were written for
+        )
         self.decks: frozenset[str] = frozenset()  # deck drivers detected at boot (their deck.* param reads 1)
         self.sessions: dict[tuple[str, int], Session] = {}
         self.power = platform.Power.ON
@@ -323,7 +326,7 @@ class VirtualCrazyflie:
             self.params.set(self.params.toc.ident(f"deck.{deck}"), 1)
         self._preflight_timeout_s = self.params.get("supervisor.prefltTimeout") / 1000.0
         self._landing_timeout_s = self.params.get("supervisor.landedTimeout") / 1000.0
-        self._state_bounds = (self.params.get("kalman.maxPos"), self.params.get("kalman.maxVel"))
+        self._set_state_bounds()
         for session in self.sessions.values():
             session.log.reset()
         self.sessions.clear()
@@ -335,6 +338,10 @@ class VirtualCrazyflie:
         self._ext_quaternion = np.array([0.0, 0.0, 0.0, 1.0])
         self.estimator.reset(self.index, self._initial_position())
 
+    def _set_state_bounds(self) -> None:
+        self.estimator.max_position[self.index] = self.params.get("kalman.maxPos")
+        self.estimator.max_velocity[self.index] = self.params.get("kalman.maxVel")
+
     def _initial_position(self) -> np.ndarray:
         return np.array([self.params.get(f"kalman.initial{axis}") for axis in "XYZ"])
 
@@ -345,7 +352,7 @@ class VirtualCrazyflie:
         elif name == "supervisor.landedTimeout":
             self._landing_timeout_s = value / 1000.0
         elif name in ("kalman.maxPos", "kalman.maxVel"):
-            self._state_bounds = (self.params.get("kalman.maxPos"), self.params.get("kalman.maxVel"))
+            self._set_state_bounds()
         elif name == "kalman.resetEstimation" and value:
             self.estimator.reset(self.index, self._initial_position(), rng_bias=False)
         elif name == "stabilizer.stop" and value:
@@ -743,9 +750,23 @@ class VirtualCrazyflie:
             arb.disable()
             self.high_level.stop()
         setpoint = arb.setpoint
-        tg = self.physics.targets
-        tg.motors_on[i] = self.power is platform.Power.ON and sup.can_fly and not setpoint.motors_off
+        motors_on = self.power is platform.Power.ON and sup.can_fly and not setpoint.motors_off
         level_out = stage == WatchdogStage.LEVEL_OUT
+        written = self._targets_of
+        # A stream's setpoint holds for many steps (10 Hz against 250 Hz): its targets stand as written, save one in the
+        # body frame, which turns with the estimated yaw. Rewriting them every step had been a third of the step's cost
+        # at 49 Crazyflies (BENCHMARKS.md, swarm scale).
+        if (
+            written is not None
+            and written[0] is setpoint
+            and written[1] == level_out
+            and written[2] == motors_on
+            and not setpoint.body_velocity
+        ):
+            return
+        self._targets_of = (setpoint, level_out, motors_on)
+        tg = self.physics.targets
+        tg.motors_on[i] = motors_on
         for axis in range(3):
             value = setpoint.position[axis]
             held = value is not None and not (level_out and axis < 2)
@@ -769,23 +790,25 @@ class VirtualCrazyflie:
         tg.yaw_deg[i] = setpoint.yaw_deg or 0.0
         tg.yaw_rate_dps[i] = 0.0 if level_out else setpoint.yaw_rate_dps
 
-    def after_step(self, now: float) -> None:
-        """After a physics step: flying state, crashes, the e-stop watchdog."""
-        p, i = self.physics, self.index
+    def after_step(
+        self, now: float, thrust_over_idle: bool, on_ground: bool, impact_speed: float, out_of_bounds: bool
+    ) -> None:
+        """After a physics step, with this vehicle's row of it (the swarm reads the arrays once for all): flying state,
+        crashes, the e-stop watchdog, the estimator's state bounds."""
         if self.power is not platform.Power.ON:
             return
         was_locked = self.supervisor.locked
         self.supervisor.update(
             now,
-            bool(p.thrust_over_idle[i]),
-            bool(p.on_ground[i]),
-            float(p.impact_speed[i]),
-            p.limits.crash_speed_mps,
+            thrust_over_idle,
+            on_ground,
+            impact_speed,
+            self.physics.limits.crash_speed_mps,
             self._preflight_timeout_s,
             self._landing_timeout_s,
         )
         if self.supervisor.locked and not was_locked:
             logger.warning("%s locked: %s", self.name, self.supervisor.lock_reason)
-        if self.estimator.out_of_bounds(i, *self._state_bounds):
+        if out_of_bounds:
             logger.warning("%s: state out of bounds, resetting", self.name)  # F's DEBUG_PRINT
-            self.estimator.reset(i, self._initial_position(), rng_bias=False)
+            self.estimator.reset(self.index, self._initial_position(), rng_bias=False)

@@ -44,6 +44,9 @@ class SwarmEstimator:
         self.p11 = np.full((count, 3), INITIAL_VELOCITY_VARIANCE)
         self.acc_bias = np.zeros((count, 3))
         self.yaw_bias_deg = np.zeros(count)
+        # Each vehicle's kalman.maxPos and kalman.maxVel (its own parameters, set by it; 0 or less: no bound).
+        self.max_position = np.zeros(count)
+        self.max_velocity = np.zeros(count)
 
     @property
     def var_p(self) -> np.ndarray:
@@ -77,12 +80,14 @@ class SwarmEstimator:
         np.clip(self.p01, -bound, bound, out=self.p01)
         self.yaw_bias_deg += self.rng.normal(0.0, YAW_BIAS_WALK_DEG * np.sqrt(dt), self.yaw_bias_deg.shape)
 
-    def out_of_bounds(self, index: int, max_position: float, max_velocity: float) -> bool:
-        """F kalmanSupervisorIsStateWithinBounds: comparisons that a NaN passes, as on the firmware."""
-        position, velocity = self.position[index].tolist(), self.velocity[index].tolist()
-        return (max_position > 0 and any(v > max_position or v < -max_position for v in position)) or (
-            max_velocity > 0 and any(v > max_velocity or v < -max_velocity for v in velocity)
-        )
+    def out_of_bounds(self) -> np.ndarray:
+        """Per vehicle, whether F kalmanSupervisorIsStateWithinBounds fails: comparisons that a NaN passes, as on the
+        firmware. For the whole swarm at once: once per physics step."""
+
+        def beyond(state: np.ndarray, bound: np.ndarray) -> np.ndarray:
+            return (bound > 0) & (np.abs(state) > bound[:, None]).any(axis=1)
+
+        return beyond(self.position, self.max_position) | beyond(self.velocity, self.max_velocity)
 
     def measure_position(self, index: int, position, std_dev: float) -> None:
         """One external position, a Kalman update on each axis (plain floats: three axes are too few

@@ -310,8 +310,12 @@ class VirtualSwarm:
         est_yaw = (self.physics.yaw_deg + est.yaw_bias_deg + 180.0) % 360.0 - 180.0
         self.physics.step(est.position, est.velocity, est_yaw, dt)
         est.predict(self.physics.acceleration, self.physics.on_ground & ~self.physics.targets.motors_on, dt)
-        for cf in self.crazyflies:
-            cf.after_step(t)
+        p = self.physics
+        rows = zip(
+            p.thrust_over_idle.tolist(), p.on_ground.tolist(), p.impact_speed.tolist(), est.out_of_bounds().tolist()
+        )
+        for cf, (thrust_over_idle, on_ground, impact_speed, out_of_bounds) in zip(self.crazyflies, rows):
+            cf.after_step(t, thrust_over_idle, on_ground, impact_speed, out_of_bounds)
         if self._truth_board is not None:
             self._publish_truth()
 
