@@ -83,6 +83,13 @@ class GPNode:
         1 - sum). Messages stamped before min_t_ns are refused as stale: merging a state a neighbour
         has already mixed on would count its samples twice. Returns how many messages were merged.
         """
+        return merge_team([self], [messages], [weights], min_t_ns)[0]
+
+    def accept(
+        self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float], min_t_ns: int | None
+    ) -> dict[int, GPStateMessage]:
+        """The messages this node merges this round, by sender; the others refused by reason (counted, logged once
+        per reason) and the neighbours with a weight but no accepted message counted in `missing`."""
         weight_values = np.array([float(w) for w in weights.values()], dtype=np.float64)
         if not (
             np.all(np.isfinite(weight_values)) and np.all(weight_values >= 0) and weight_values.sum() <= 1.0 + 1e-12
@@ -92,17 +99,7 @@ class GPNode:
             )
         accepted = self._accept(messages, weights, min_t_ns)
         self.missing += len(set(weights) - set(accepted))
-        senders = sorted(accepted)  # merge_states' order, whatever order the messages came in
-        dim = self.basis.dim
-        sources = (
-            np.array([accepted[s].matrix() for s in senders]).reshape(-1, dim, dim),
-            np.array([accepted[s].vector for s in senders]).reshape(-1, dim),
-        )
-        matrix, vector = merge_states(
-            self.sums.matrix[None], self.sums.vector[None], np.array([[weights[s] for s in senders]]), sources
-        )
-        self.sums.matrix, self.sums.vector = matrix[0], vector[0]
-        return len(accepted)
+        return accepted
 
     def _accept(
         self, messages: Sequence[GPStateMessage | bytes], weights: Mapping[int, float], min_t_ns: int | None
@@ -164,3 +161,41 @@ class GPNode:
     def predict(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std at points (P, 2) -> (P,), (P,)."""
         return predict_points(self.basis, self.posterior(), points, self.config.var_mode)
+
+
+def merge_team(
+    nodes: Sequence[GPNode],
+    messages: Sequence[Sequence[GPStateMessage | bytes]],
+    weights: Sequence[Mapping[int, float]],
+    min_t_ns: int | None = None,
+) -> list[int]:
+    """GPNode.merge of several nodes of one process (a team of agents, docs/distribution.md §9) in one merge_states
+    call: node k accepts from messages[k] with its row weights[k] as its own merge does, and the accepted states are
+    mixed at once, each message object once however many nodes heard it. A node's result has the bits of its own
+    merge: merge_states' rows do not depend on the other rows or on the zero weights of the senders a node did not
+    hear, and every row sums its sources in ascending sender order. Returns how many messages each node merged."""
+    if not nodes:
+        return []
+    if len({node.basis.dim for node in nodes}) > 1:
+        raise ValueError("the nodes of one merge need one basis dimension")
+    accepted = [node.accept(batch, row, min_t_ns) for node, batch, row in zip(nodes, messages, weights)]
+    distinct = {id(message): message for taken in accepted for message in taken.values()}
+    sources = sorted(distinct.values(), key=lambda message: message.sender)  # merge_states' order
+    column = {id(message): k for k, message in enumerate(sources)}
+    table = np.zeros((len(nodes), len(sources)))
+    for k, (taken, row) in enumerate(zip(accepted, weights)):
+        for sender, message in taken.items():
+            table[k, column[id(message)]] = row[sender]
+    dim = nodes[0].basis.dim
+    matrix, vector = merge_states(
+        np.stack([node.sums.matrix for node in nodes]),
+        np.stack([node.sums.vector for node in nodes]),
+        table,
+        (
+            np.array([message.matrix() for message in sources]).reshape(-1, dim, dim),
+            np.array([message.vector for message in sources]).reshape(-1, dim),
+        ),
+    )
+    for k, node in enumerate(nodes):
+        node.sums.matrix, node.sums.vector = matrix[k], vector[k]
+    return [len(taken) for taken in accepted]

@@ -37,7 +37,7 @@ from types import TracebackType
 import zenoh
 
 from .message import GPStateMessage, MessageError
-from .node import GPNode
+from .node import GPNode, merge_team
 
 _log = logging.getLogger(__name__)
 
@@ -491,8 +491,9 @@ def consensus_rounds(
     """`rounds` consensus rounds of policy step `step` for a team's `nodes` (one or more, `weights[agent]` each
     one's row of W): every node publishes its state, the team waits for its neighbours' states of the round up to
     deadline_s, then each node merges those of its neighbours that came, in ascending sender order (the in-process
-    order), and the exclusion of the others is published and logged, agent by agent. The nodes publish before any
-    merges, so a co-located neighbour's state is that of the round, as a remote one's."""
+    order; the team's nodes in one merge_team call), and the exclusion of the others is published and logged, agent
+    by agent. The nodes publish before any merges, so a co-located neighbour's state is that of the round, as a
+    remote one's."""
     records = []
     awaited = {j for node in nodes for j in weights[node.agent_id]}
     for round_index in range(rounds):
@@ -500,6 +501,7 @@ def consensus_rounds(
         for node in nodes:
             transport.publish(node.to_message(t_ns))
         arrived = transport.wait(awaited, time.monotonic() + deadline_s)
+        heard_states = []
         for node in nodes:
             row = weights[node.agent_id]
             heard = tuple(sorted(arrived & row.keys()))
@@ -515,6 +517,7 @@ def consensus_rounds(
                     list(excluded),
                     deadline_s * 1e3,
                 )
-            node.merge(transport.receive(heard), row)
+            heard_states.append(transport.receive(heard))
             records.append(record)
+        merge_team(nodes, heard_states, [weights[node.agent_id] for node in nodes])
     return records

@@ -13,6 +13,8 @@ import time
 import numpy as np
 import pytest
 
+from cfswarm.consensus.message import GPStateMessage
+from cfswarm.consensus.node import GPNode, merge_team
 from cfswarm.consensus.zenoh_transport import write_flight_key
 from cfswarm.deploy.agent.launcher import agent_command, agent_teams
 from cfswarm.deploy.agent.process import AgentTeam
@@ -143,3 +145,33 @@ def test_agents_per_process_is_checked_naming_the_key(value, why):
     text = default_dry_run_config_path().read_text() + f"\n[distribution]\nagents_per_process = {value}\n"
     with pytest.raises(ConfigError, match=f"distribution.agents_per_process.*{why}"):
         loads_config(text)
+
+
+def test_a_teams_merge_in_one_call_has_each_nodes_own_bits_and_refusals():
+    """merge_team (docs/distribution.md §9) against each node's own merge: different rows, a neighbour one node did
+    not hear, a state refused (NaN) and one from a sender outside a node's row; bytes and refusal counts equal."""
+    rng = np.random.default_rng(5)
+
+    def fused(i: int) -> GPNode:
+        node = GPNode(i, range(6))
+        node.fuse(rng.uniform(-1, 1, (4, 2)), rng.normal(size=4))
+        return node
+
+    team, alone = [fused(i) for i in range(3)], []
+    for node in team:
+        twin = GPNode(node.agent_id, range(6))
+        twin.sums.matrix, twin.sums.vector = node.sums.matrix.copy(), node.sums.vector.copy()
+        alone.append(twin)
+    states = {node.agent_id: node.to_message(7) for node in team} | {j: fused(j).to_message(7) for j in (3, 4)}
+    bad = states[4]
+    states[5] = GPStateMessage(5, 1, np.full_like(bad.sums_upper, np.nan), bad.vector, 7)  # refused: non_finite
+    rows = [{1: 0.2, 2: 0.1, 3: 0.3, 5: 0.1}, {0: 0.25, 3: 0.25, 4: 0.25}, {0: 0.1, 1: 0.1}]
+    heard = [[states[s] for s in (1, 2, 3, 5)], [states[s] for s in (0, 3, 4)], [states[s] for s in (0, 1, 4)]]
+    merged = merge_team(team, heard, rows)
+    assert merged == [node.merge(batch, row) for node, batch, row in zip(alone, heard, rows)] == [3, 3, 2]
+    for node, twin in zip(team, alone):
+        assert node.sums.matrix.tobytes() == twin.sums.matrix.tobytes()
+        assert node.sums.vector.tobytes() == twin.sums.vector.tobytes()
+        assert node.rejected == twin.rejected and node.missing == twin.missing
+    assert team[0].rejected == {"non_finite": 1} and team[2].rejected == {"not_neighbour": 1}
+    assert not np.array_equal(team[0].sums.matrix, states[0].matrix())  # the round changed something
