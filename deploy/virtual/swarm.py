@@ -14,6 +14,7 @@ import selectors
 import socket
 import threading
 import time
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -29,6 +30,8 @@ from cfswarm.mocap.frame import BodyPose
 
 logger = logging.getLogger(__name__)
 
+# A turn runs at most this many physics steps, and no more once they took this long (the first always runs), then goes
+# back to the sockets: a request waits at most a few steps however far behind physics is.
 MAX_CATCH_UP_STEPS = 5
 CATCH_UP_BUDGET_S = 0.002
 # Behind the clock, a step integrates the time owed up to this much (5 steps at 250 Hz; the loops stay stable: the
@@ -41,6 +44,31 @@ MAX_PHYSICS_LAG_S = 0.25
 # Timers due within this much of a turn are served in that turn (epoll waits in whole milliseconds anyway).
 TIMER_SLACK_S = 0.001
 GRID_SPACING_M = 0.5
+
+
+@dataclass
+class PhysicsClock:
+    """When the swarm's physics steps and by how much (docs/lab-path.md §6.2). A step falls due at `next_s`, the
+    simulated time it starts from; on time it is one period long. Behind the clock by a period or more, it covers the
+    time owed, up to MAX_STEP_S, and what is still owed is left for the next steps. A lag beyond MAX_PHYSICS_LAG_S is
+    given up (`overruns`): the world resumes from now."""
+
+    period_s: float
+    next_s: float
+    overruns: int = 0
+
+    def due(self, now: float) -> tuple[float, float] | None:
+        """The step due by `now` as (start, length), counted as taken; None when none is due."""
+        if now < self.next_s:
+            return None
+        start, length = self.next_s, min(max(self.period_s, now - self.next_s), MAX_STEP_S)
+        self.next_s += length
+        return start, length
+
+    def give_up_lag(self, now: float) -> None:
+        if now - self.next_s > MAX_PHYSICS_LAG_S:
+            self.overruns += 1
+            self.next_s = now
 
 
 def default_start_positions(count: int) -> list[tuple[float, float, float]]:
@@ -97,7 +125,7 @@ class VirtualSwarm:
             logger.warning("virtual swarm serving on %s, not loopback: reachable from other machines", host)
         self._faults = list(faults)
         self._truth_board = truth_board
-        self._dt = 1.0 / physics_rate_hz
+        self._physics_clock = PhysicsClock(1.0 / physics_rate_hz, next_s=0.0)
         self._seed = seed
         # one flag for all, or one per Crazyflie (a lab mixing auto-arming and arming-required firmware)
         self._require_arming = [require_arming] * count if isinstance(require_arming, bool) else list(require_arming)
@@ -113,10 +141,9 @@ class VirtualSwarm:
             raise ValueError(f"radio_ids must be {count} address bytes 0-255, got {self._radio_ids}")
         self.radios: list[VirtualRadio] = []
         self.physics = SwarmPhysics(np.array(positions, dtype=float))
-        self.physics.set_rate(self._dt)
+        self.physics.set_rate(self._physics_clock.period_s)
         self.estimator = SwarmEstimator(count, np.random.default_rng(seed))
         self.crazyflies: list[VirtualCrazyflie] = []
-        self.physics_overruns = 0  # turns on which physics fell behind and skipped ahead
         self.loop_errors = 0
         self._selector: selectors.BaseSelector | None = None
         self._thread: threading.Thread | None = None
@@ -233,6 +260,11 @@ class VirtualSwarm:
         return [cf.uri for cf in self.crazyflies]
 
     @property
+    def physics_overruns(self) -> int:
+        """Turns on which physics had fallen too far behind and skipped ahead."""
+        return self._physics_clock.overruns
+
+    @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
@@ -243,13 +275,13 @@ class VirtualSwarm:
 
     # the loop -------------------------------------------------------------------------
     def _run(self) -> None:
-        clock = time.monotonic
-        next_step = clock()
+        clock, physics = time.monotonic, self._physics_clock
+        physics.next_s = clock()
         while not self._stopping.is_set():
             deadline = min(
-                next_step,
+                physics.next_s,
                 min(cf.deadline for cf in self.crazyflies),
-                min((radio.next_due() for radio in self.radios), default=next_step),
+                min((radio.next_due() for radio in self.radios), default=physics.next_s),
             )
             events = self._selector.select(max(0.0, deadline - clock()))
             now = clock()
@@ -269,24 +301,18 @@ class VirtualSwarm:
             for radio in self.radios:
                 if radio.next_due() <= now:
                     self._guarded(radio.service, now)
-            if now >= next_step:
-                # Catch up a few cheap steps at once, but go back to the sockets after a slow one: a request
-                # waits at most a few physics steps, however far behind physics is. The budget starts with the
-                # steps and the first one always runs; a step behind the clock is longer (MAX_STEP_S), and the
-                # time still owed is kept for the next turns. A busy loop (49 vehicles' datagrams on a loaded
-                # machine) that skipped or dropped steps had run the world in slow motion, or not at all, while
-                # the station's clock ran on (docs/lab-path.md §6.2).
-                started, steps = clock(), 0
-                while now >= next_step and steps < MAX_CATCH_UP_STEPS:
-                    dt = min(max(self._dt, now - next_step), MAX_STEP_S)
-                    self._guarded(self._step, next_step, dt)
-                    next_step += dt
-                    steps += 1
-                    if clock() - started >= CATCH_UP_BUDGET_S:
-                        break
-                if now - next_step > MAX_PHYSICS_LAG_S:
-                    self.physics_overruns += 1
-                    next_step = now
+            # The first step due always runs, a few more while they are cheap: a busy loop (49 vehicles' datagrams
+            # on a loaded machine) that skipped or dropped steps had run the world in slow motion, or not at all,
+            # while the station's clock ran on (docs/lab-path.md §6.2).
+            started = clock()
+            for _ in range(MAX_CATCH_UP_STEPS):
+                step = physics.due(now)
+                if step is None:
+                    break
+                self._guarded(self._step, *step)
+                if clock() - started >= CATCH_UP_BUDGET_S:
+                    break
+            physics.give_up_lag(now)
 
     def _guarded(self, function, *args) -> None:
         """One vehicle's bug must not stop the loop that serves all of them."""

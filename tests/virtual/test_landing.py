@@ -6,9 +6,47 @@ from __future__ import annotations
 import struct
 import time
 
+import pytest
+
 from cfswarm.deploy.virtual.high_level import CMD_STOP, CMD_TAKEOFF_2
+from cfswarm.deploy.virtual.swarm import MAX_PHYSICS_LAG_S, MAX_STEP_S, PhysicsClock
 
 HIGH_LEVEL_PORT = 8
+
+
+def _steps(clock: PhysicsClock, now: float) -> list[float]:
+    lengths = []
+    while (step := clock.due(now)) is not None:
+        lengths.append(step[1])
+    return lengths
+
+
+def test_on_time_a_step_is_one_period_and_falls_due_a_period_later():
+    clock = PhysicsClock(0.004, next_s=10.0)
+    assert clock.due(9.999) is None
+    assert clock.due(10.001) == (10.0, 0.004)
+    assert clock.due(10.003) is None and clock.next_s == pytest.approx(10.004)
+
+
+def test_behind_the_clock_a_step_covers_the_time_owed_up_to_the_longest_step():
+    clock = PhysicsClock(0.004, next_s=10.0)
+    # 10 ms owed: one step of 10 ms, then the step due now (the simulated time always runs up to a period ahead)
+    assert _steps(clock, 10.010) == pytest.approx([0.010, 0.004])
+    clock = PhysicsClock(0.004, next_s=10.0)
+    # 50 ms owed: 20 ms at most per step, and nothing of it is dropped
+    assert _steps(clock, 10.050) == pytest.approx([MAX_STEP_S, MAX_STEP_S, 0.010, 0.004])
+    assert clock.next_s == pytest.approx(10.054) and clock.overruns == 0
+
+
+def test_a_lag_beyond_the_stall_limit_is_given_up_and_counted():
+    clock = PhysicsClock(0.004, next_s=10.0)
+    now = 10.0 + MAX_PHYSICS_LAG_S + 0.2
+    for _ in range(5):  # one turn's steps
+        clock.due(now)
+    clock.give_up_lag(now)
+    assert clock.overruns == 1 and clock.next_s == now
+    clock.give_up_lag(now + 0.01)  # a lag within the limit is owed, not given up
+    assert clock.overruns == 1
 
 
 def test_physics_keeps_the_clocks_pace_while_every_loop_turn_outlasts_the_catch_up_budget(swarm):
