@@ -285,22 +285,26 @@ class VirtualSwarm:
             )
             events = self._selector.select(max(0.0, deadline - clock()))
             now = clock()
+            # The radios' broadcasts first, read and delivered before the Crazyflies' own datagrams and timers: the
+            # poses of a frame do not wait for the turn's unicast traffic, which their radio schedules after them
+            # anyway (broadcasts go first, deploy/virtual/radio.py).
+            readable = []
             for key, _ in events:
                 if key.data is None:
                     self._drain_wake()
-                    continue
-                if isinstance(key.data, VirtualRadio):
+                elif isinstance(key.data, VirtualRadio):
                     self._guarded(key.data.on_readable, now)
-                    continue
-                self._guarded(key.data.on_readable, now)
-                key.data.deadline = now  # what it received may have started timers
+                else:
+                    readable.append(key.data)
+            self._service_radios(now)
+            for cf in readable:
+                self._guarded(cf.on_readable, now)
+                cf.deadline = now  # what it received may have started timers
             horizon = now + TIMER_SLACK_S
             for cf in self.crazyflies:
                 if cf.deadline <= horizon:
                     self._guarded(cf.service, now, horizon)
-            for radio in self.radios:
-                if radio.next_due() <= now:
-                    self._guarded(radio.service, now)
+            self._service_radios(now)
             # The first step due always runs, a few more while they are cheap: a busy loop (49 vehicles' datagrams
             # on a loaded machine) that skipped or dropped steps had run the world in slow motion, or not at all,
             # while the station's clock ran on (docs/lab-path.md §6.2).
@@ -313,6 +317,11 @@ class VirtualSwarm:
                 if clock() - started >= CATCH_UP_BUDGET_S:
                     break
             physics.give_up_lag(now)
+
+    def _service_radios(self, now: float) -> None:
+        for radio in self.radios:
+            if radio.next_due() <= now:
+                self._guarded(radio.service, now)
 
     def _guarded(self, function, *args) -> None:
         """One vehicle's bug must not stop the loop that serves all of them."""

@@ -4,6 +4,10 @@ the virtual radio: every Crazyflie of the radio hears it and keeps only its own 
 from __future__ import annotations
 
 import math
+import socket
+import struct
+import threading
+import time
 
 import pytest
 
@@ -121,3 +125,36 @@ def test_a_busy_dongle_never_holds_up_the_tick_and_the_newest_frame_wins():
         sender.close()
     assert sent == [[b"\x00"], [b"\x04"]]  # frames 1-3 were replaced by newer ones while the dongle was busy
     assert sender.replaced == 3
+
+
+def test_a_pose_broadcast_is_delivered_before_the_turns_unicast_datagrams_are_read():
+    """A frame's poses must not wait for the 49 Crazyflies' own traffic of the same loop turn (BENCHMARKS.md, swarm
+    scale): a broadcast and a unicast datagram that arrive together are served broadcast first."""
+    radio = "radio://0/80/2M"
+    with VirtualSwarm(count=2, base_port=0, radios=[radio, radio], radio_ids=[1, 2]) as swarm:
+        order = []
+        unicast_cf = swarm.crazyflies[1]
+        read = unicast_cf.on_readable
+        unicast_cf.on_readable = lambda now: (order.append("unicast"), read(now))
+        measure = swarm.estimator.measure_position
+        swarm.estimator.measure_position = lambda i, p, s: (order.append("pose"), measure(i, p, s))
+        busy = threading.Event()
+        # Hold the loop in one turn while both datagrams arrive, so that the next turn finds both readable.
+        swarm.crazyflies[0].call_soon(lambda now: (busy.set(), time.sleep(0.1)))
+        swarm._wake()
+        assert busy.wait(1.0)
+        host, port = swarm.broadcast_uris[radio].removeprefix("udp://").rsplit(":", 1)
+        client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            client.bind(("127.0.0.1", 0))
+            client.sendto(bytes((0x7C,)) + struct.pack("<Bffff", 1, 0.0, 0.0, 0.0, 0.0), _address(unicast_cf.uri))
+            client.sendto(encode_positions([(1, (0.3, 0.0, 0.0))])[0], (host, int(port)))
+            assert swarm.wait_until(lambda: "pose" in order and "unicast" in order, 2.0), order
+        finally:
+            client.close()
+    assert order.index("pose") < order.index("unicast"), order
+
+
+def _address(uri: str) -> tuple[str, int]:
+    host, port = uri.removeprefix("udp://").rsplit(":", 1)
+    return host, int(port)
