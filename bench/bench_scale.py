@@ -44,6 +44,7 @@ from cfswarm.deploy.config import RadioConfig, VehicleConfig, default_dry_run_co
 from cfswarm.deploy.pose_forwarding import BroadcastPoseForwarder, PoseForwarder
 from cfswarm.deploy.radio.base import LinkError
 from cfswarm.deploy.radio.factory import VehicleSwarm
+from cfswarm.deploy.station.phases import TOUCHDOWN_WAIT_S
 from cfswarm.deploy.station.runner import fly, mocap_source
 from cfswarm.deploy.station.streaming import SetpointKind
 from cfswarm.deploy.station.virtual_lab import VirtualLab
@@ -277,6 +278,8 @@ def _serve_swarm(spec: dict, truth_block: str, frame_ns, stamps: PoseStamps, con
     received) and "layout" (radio name -> its Crazyflies' count) until "stop"."""
     from cfswarm.deploy.virtual import VirtualSwarm
 
+    if spec["lab_nice"]:
+        os.setpriority(os.PRIO_PROCESS, 0, spec["lab_nice"])  # the process and the loop thread it starts
     board = TruthBoard.attach(truth_block)
     swarm = VirtualSwarm(
         count=len(spec["names"]),
@@ -335,11 +338,14 @@ class ProcessLab:
     `pose_ages`: time each pose applied against the newest forwarded frame (wraps forward_frame while open; the
     swarm test flies without it). The queries may come from the station's threads: one at a time on the pipe."""
 
-    def __init__(self, cfg, pose_ages: bool = True, freeze: bool = True, loop_profile: str | None = None):
+    def __init__(
+        self, cfg, pose_ages: bool = True, freeze: bool = True, loop_profile: str | None = None, lab_nice: int = 0
+    ):
         self.source_cfg = cfg
         self._pose_ages = pose_ages
         self._freeze = freeze
         self._loop_profile = loop_profile
+        self._lab_nice = lab_nice
         self._pipe_lock = threading.Lock()
 
     def __enter__(self) -> "ProcessLab":
@@ -365,6 +371,7 @@ class ProcessLab:
             "profile": profile_for(cfg.radio),
             "freeze": self._freeze,
             "loop_profile": self._loop_profile,
+            "lab_nice": self._lab_nice,
         }
         self._process = context.Process(
             target=_serve_swarm, args=(spec, self._board.block_name, self._frame_ns, self._stamps, child), daemon=True
@@ -611,8 +618,23 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
         "own_age_p99": np.percentile(matched, 99) if matched else np.nan,
         "own_matched": len(matched) / max(len(own_ages), 1),
         "collection_ms": collection_ms,
+        "touchdown_s": touchdown_delays(summary.events),
         "full_collections_ms": [1e3 * seconds for seconds in pauses.within(mission["start"], mission["end"])],
     }
+
+
+def touchdown_delays(events) -> list[float]:
+    """Per agent that landed, seconds from its landing command to its touchdown's confirmation (the mocap at the floor
+    and its own flying state clear, which the firmware holds 2 s after the motors: docs/lab-path.md §9, §11)."""
+    landing: dict[str, int] = {}
+    delays = []
+    for event in events:
+        name, _, change = event.text.partition(": ")
+        if change.startswith(("mission -> landing", "taking off -> landing")):
+            landing[name] = event.t_ns
+        elif change.startswith("landing -> landed") and name in landing:
+            delays.append((event.t_ns - landing[name]) / 1e9)
+    return delays
 
 
 def hop_figures(hops: list[tuple[float, ...]]) -> dict:
@@ -661,6 +683,14 @@ def main() -> None:
         "workers freeze theirs either way",
     )
     parser.add_argument(
+        "--lab-nice",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="with --lab-process: the swarm process's nice value(s), each flown in turn (negative needs root): 49 real "
+        "Crazyflies have a CPU each, the lab shares the station's",
+    )
+    parser.add_argument(
         "--profile-lab",
         metavar="PATH",
         help="with --lab-process: profile the virtual swarm's event loop (cProfile, slows it) into PATH.N, one per flight",
@@ -688,8 +718,12 @@ def main() -> None:
         folder = Path(folder)
         for index, row in enumerate(args.rows):  # a row may come twice: each flight its own log
             agents, radios = (int(v) for v in row.split("x"))
-            for positions, workers, collector in (
-                (p, w, c) for p in args.positions for w in args.workers for c in args.collector
+            for positions, workers, collector, nice in (
+                (p, w, c, n)
+                for p in args.positions
+                for w in args.workers
+                for c in args.collector
+                for n in args.lab_nice
             ):
                 cfg = scale_config(agents, radios, positions, args.mission_s, args.dongle, args.orientation)
                 cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, workers=workers))
@@ -697,12 +731,13 @@ def main() -> None:
                 try:
                     r = fly_row(
                         cfg,
-                        folder / f"scale_{index}_{row}_{positions}_{workers}_{collector}.mcap",
+                        folder / f"scale_{index}_{row}_{positions}_{workers}_{collector}_nice{nice}.mcap",
                         folder / "toc",
                         functools.partial(
                             ProcessLab,
                             freeze=frozen,
                             loop_profile=f"{args.profile_lab}.{index}" if args.profile_lab else None,
+                            lab_nice=nice,
                         )
                         if args.lab_process
                         else InProcessLab,
@@ -732,12 +767,19 @@ def main() -> None:
                     + (", ".join(f"{ms:.0f} ms" for ms in r["full_collections_ms"]) or "none")
                     + "; a full collection after it: {:.0f} ms, {:.1f} ms with the set-up frozen".format(
                         *r["collection_ms"]
+                    )
+                    + (
+                        f"; touchdown confirmed {min(r['touchdown_s']):.2f}-{max(r['touchdown_s']):.2f} s after the "
+                        f"landing command (land {cfg.mission.land_duration_s:g} s, then at most "
+                        f"{TOUCHDOWN_WAIT_S:g} s)"
+                        if r["touchdown_s"]
+                        else ""
                     ),
                     flush=True,
                 )
                 if hops := r["hops"]:
                     print(
-                        f"       lab process CPU {r['lab_cpu']:.0%}; own-frame pose age by hop over "
+                        f"       lab process (nice {nice}) CPU {r['lab_cpu']:.0%}; own-frame pose age by hop over "
                         f"{hops['count']} broadcast poses, p50 / p99 (mean of the slowest 1 %) ms: "
                         + ", ".join(
                             f"{name} {p50:.1f} / {p99:.1f} ({tail:.1f})"

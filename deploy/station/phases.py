@@ -26,8 +26,10 @@ LOCKED_CHECK = "not locked"  # the preflight check a reboot can clear
 # Touchdown (docs/lab-path.md §9): a landed vehicle's mocap height is at most this, and it does not report flying.
 TOUCHDOWN_HEIGHT_M = 0.10
 # How long past a landing's end a vehicle may take to be seen down: the firmware's flying state stays set for
-# 2 s after its motors went idle (docs/lab-path.md §4), so waiting less would call every real landing a failure.
-TOUCHDOWN_WAIT_S = 3.0
+# 2 s after its motors went idle (docs/lab-path.md §4), so waiting less would call every real landing a failure;
+# past that, a landing command repeated late and the status telemetry's delay at 49 on 3 radios, which left 3 s
+# only 0.3-1.0 s to spare in the lab that now holds the flag as F does (docs/lab-path.md §11).
+TOUCHDOWN_WAIT_S = 4.0
 
 
 class Phase(str, Enum):

@@ -98,7 +98,7 @@ def test_the_same_inputs_give_bit_identical_outputs():
 
 
 def test_stale_mocap_lands_that_agent_and_takes_it_out_of_the_graph():
-    station, outputs = fly_ticks(config(), hidden_from_ns=1_000_000_000 + 1_200_000_000, seconds=6.0)
+    station, outputs = fly_ticks(config(), hidden_from_ns=1_000_000_000 + 1_200_000_000, seconds=8.0)
     assert [m.value for m in station.modes] == ["landed"] * 3
     events = [e.text for o in outputs for e in o.events]
     assert "cf1: mission -> landing (mocap stale)" in events
