@@ -8,6 +8,7 @@ the station publishes with each member's action, and runs until SIGINT, SIGTERM 
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import signal
@@ -95,6 +96,12 @@ def run(args: argparse.Namespace) -> int:
         timer.daemon = True
         timer.start()
     agents = AgentTeam(cfg, [names.index(name) for name in args.name], policy, environment, settings, seeds.policy)
+    # An agent process answers steps and nothing else: its set-up's objects (numpy, scipy, torch, the policy, Zenoh)
+    # are frozen out of the cyclic collector. A full collection over them took 180-270 ms in each team process of a
+    # 49-agent flight (measured in their set-up, load 10): one in a step would hold the team past its round's
+    # deadline (docs/distribution.md §9; the station does the same, docs/radio-model.md §12). What the steps allocate
+    # is still collected.
+    gc.freeze()
     try:
         print(f"agent {team} joined {settings.prefix} (listening on {settings.listen[0]})", flush=True)
         stats = agents.run(stop)
