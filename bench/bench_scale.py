@@ -89,7 +89,7 @@ def scale_config(agents: int, radios: int, positions: str, mission_s: float, don
     return dataclasses.replace(cfg, vehicles=vehicles, mission=mission, safety=safety, workspace=workspace, radio=radio)
 
 
-POSE_SLOTS = 1 << 16  # PoseStamps' table: a 4 s mission of 49 Crazyflies forwards about 20,000 poses
+POSE_SLOTS = 1 << 18  # PoseStamps' table: a 4 s mission of 49 Crazyflies forwards about 20,000 poses
 
 
 class PoseStamps:
@@ -175,9 +175,7 @@ class PoseAges:
 
     def __init__(self, swarm, frame_ns, stamps: PoseStamps):
         self.frame_ns, self.stamps = frame_ns, stamps
-        self.ages_ms: list[float] = []
-        self.own_ages_ms: list[float | None] = []
-        self.hops_ms: list[tuple[float, ...]] = []
+        self._pending: list[tuple] = []  # the loop's raw notes since the last take
         self.counts = [0] * len(swarm.crazyflies)
         self._lock = threading.Lock()
         self._arrivals: dict[bytes, tuple[float, float]] = {}  # broadcast payload -> (kernel arrival, read), s
@@ -222,31 +220,31 @@ class PoseAges:
         swarm.estimator.measure_position = applied
 
     def _applied(self, index: int, position) -> None:
-        now_ns, frame_ns, own = time.monotonic_ns(), self.frame_ns.value, self.stamps.stamp_of(index, position)
-        if not frame_ns:
-            return
-        hops = None
-        received = self._arrivals.get(self._payload) if self._payload is not None else None
-        if own is not None and received is not None:
-            (own_ns, forwarded_ns), (arrival_s, read_s) = own, received
-            started_s = max(self._started_s, read_s)
-            marks_s = (own_ns / 1e9, forwarded_ns / 1e9, arrival_s, read_s, started_s, self._serving_s, now_ns / 1e9)
-            hops = tuple(1e3 * (b - a) for a, b in zip(marks_s, marks_s[1:]))
-        with self._lock:
-            self.ages_ms.append((now_ns - frame_ns) / 1e6)
-            self.own_ages_ms.append(None if own is None else (now_ns - own[0]) / 1e6)
-            if hops is not None:
-                self.hops_ms.append(hops)
-            self.counts[index] += 1
+        """On the loop's thread: only what must be read now, appended; `take` does the rest, off the loop's path."""
+        now_ns, frame_ns = time.monotonic_ns(), self.frame_ns.value
+        if frame_ns:
+            received = self._arrivals.get(self._payload) if self._payload is not None else None
+            note = (now_ns, frame_ns, index, tuple(position), received, self._started_s, self._serving_s)
+            with self._lock:
+                self._pending.append(note)
 
     def take(self) -> tuple[list[int], list[float], list[float | None], list[tuple[float, ...]]]:
         """Counts so far, and since the last take: the ages against the newest frame and against its own, and the
         hops of those broadcast poses whose packet was found."""
         with self._lock:
-            ages, self.ages_ms = self.ages_ms, []
-            own, self.own_ages_ms = self.own_ages_ms, []
-            hops, self.hops_ms = self.hops_ms, []
-            return list(self.counts), ages, own, hops
+            pending, self._pending = self._pending, []
+        ages, own_ages, hops = [], [], []
+        for now_ns, frame_ns, index, position, received, started_s, serving_s in pending:
+            own = self.stamps.stamp_of(index, position)
+            ages.append((now_ns - frame_ns) / 1e6)
+            own_ages.append(None if own is None else (now_ns - own[0]) / 1e6)
+            self.counts[index] += 1
+            if own is not None and received is not None:
+                (own_ns, forwarded_ns), (arrival_s, read_s) = own, received
+                marks_s = (own_ns / 1e9, forwarded_ns / 1e9, arrival_s, read_s, max(started_s, read_s), serving_s)
+                marks_s += (now_ns / 1e9,)
+                hops.append(tuple(1e3 * (b - a) for a, b in zip(marks_s, marks_s[1:])))
+        return list(self.counts), ages, own_ages, hops
 
 
 class InProcessLab:
@@ -619,6 +617,7 @@ def fly_row(cfg, log_path: Path, toc_cache: Path, lab_type=InProcessLab, frozen:
         "own_matched": len(matched) / max(len(own_ages), 1),
         "collection_ms": collection_ms,
         "touchdown_s": touchdown_delays(summary.events),
+        "not_landed": not_landed(summary),
         "full_collections_ms": [1e3 * seconds for seconds in pauses.within(mission["start"], mission["end"])],
     }
 
@@ -635,6 +634,17 @@ def touchdown_delays(events) -> list[float]:
         elif change.startswith("landing -> landed") and name in landing:
             delays.append((event.t_ns - landing[name]) / 1e9)
     return delays
+
+
+def not_landed(summary) -> list[str]:
+    """Each agent that did not end landed: its last mode change (what ended its flight), most common first."""
+    last = {}
+    for event in summary.events:
+        name, _, change = event.text.partition(": ")
+        if name in summary.final_modes and " -> " in change:
+            last[name] = change
+    reasons = [last.get(name, mode) for name, mode in summary.final_modes.items() if mode != "landed"]
+    return [f"{reasons.count(r)}x {r}" for r in sorted(set(reasons), key=lambda r: -reasons.count(r))]
 
 
 def hop_figures(hops: list[tuple[float, ...]]) -> dict:
@@ -777,6 +787,8 @@ def main() -> None:
                     ),
                     flush=True,
                 )
+                if r["not_landed"]:
+                    print("       not landed: " + "; ".join(r["not_landed"])[:600], flush=True)
                 if hops := r["hops"]:
                     print(
                         f"       lab process (nice {nice}) CPU {r['lab_cpu']:.0%}; own-frame pose age by hop over "
