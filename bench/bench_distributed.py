@@ -23,6 +23,7 @@ Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mes
        python bench/bench_distributed.py [--agents 3 10 30] --against REV --repeats 2
        python bench/bench_distributed.py --flight 49 [--mission-s 4] [--agents-per-process 7]
        python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
+       python bench/bench_distributed.py --merge 1 7 25 [--agents 49]  (a team's merges: one call against one by one)
        python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
        python bench/bench_distributed.py --burst 29 7000  (a receiver's, when 29 neighbours' states come at once)
        python bench/bench_distributed.py --step --agents 10 49 [--policy policy/models/maddpg_a3t3o2]
@@ -547,6 +548,50 @@ def receive_us(n: int, repeats: int = 5, calls: int = 40) -> tuple[int, float]:
     return len(row), float(np.median(samples))
 
 
+def team_merge_ms(n: int, team_size: int, repeats: int = 6, calls: int = 10) -> tuple[float, float, bool]:
+    """A team's receive side of one round at n agents, as a team process runs it (its members' states in memory,
+    the others decoded once from the wire form): every member's GPNode.merge one by one, against one merge_team call
+    (docs/distribution.md §9); thread CPU ms per round, medians of `repeats` alternating runs of `calls` rounds; and
+    whether both gave every member the same bytes."""
+    from cfswarm.consensus.message import GPStateMessage
+    from cfswarm.consensus.node import merge_team
+
+    adjacency, weights = graph(n)
+    team = range(team_size)
+    rows = {i: {int(j): float(weights[i, j]) for j in np.flatnonzero(adjacency[i])} for i in team}
+    remote = [make_node(j, n) for j in range(team_size, n)]
+
+    def round_states(nodes: list[GPNode]) -> dict[int, GPStateMessage]:
+        states = {node.agent_id: node.to_message(0) for node in nodes}
+        states.update({o.agent_id: GPStateMessage.decode(o.to_message(0).encode()) for o in remote})
+        return states
+
+    def one_by_one(nodes: list[GPNode]) -> None:
+        states = round_states(nodes)
+        for node in nodes:
+            node.merge([states[s] for s in sorted(rows[node.agent_id].keys() & states.keys())], rows[node.agent_id])
+
+    def in_one_call(nodes: list[GPNode]) -> None:
+        states = round_states(nodes)
+        heard = [[states[s] for s in sorted(rows[node.agent_id].keys() & states.keys())] for node in nodes]
+        merge_team(nodes, heard, [rows[node.agent_id] for node in nodes])
+
+    sides = {one_by_one: [make_node(i, n) for i in team], in_one_call: [make_node(i, n) for i in team]}
+    times: dict[object, list[float]] = {side: [] for side in sides}
+    for _ in range(repeats):
+        for side, nodes in sides.items():
+            started = time.thread_time()
+            for _ in range(calls):
+                side(nodes)
+            times[side].append((time.thread_time() - started) / calls * 1e3)
+    a, b = sides.values()
+    same = all(
+        x.sums.matrix.tobytes() == y.sums.matrix.tobytes() and x.sums.vector.tobytes() == y.sums.vector.tobytes()
+        for x, y in zip(a, b)
+    )
+    return float(np.median(times[one_by_one])), float(np.median(times[in_one_call])), same
+
+
 def distributed(n: int, rounds: int, warmup: int, folder: Path, mesh: bool, team_size: int = 1) -> dict:
     key_file = folder / f"key-{n}-{team_size}"
     write_flight_key(key_file)
@@ -660,6 +705,9 @@ def main() -> None:
     parser.add_argument(
         "--receive", action="store_true", help="only one agent's receive path (decode, validate, merge)"
     )
+    parser.add_argument(
+        "--merge", type=int, nargs="+", metavar="K", help="a team of K's merges in one call against one by one"
+    )
     args = parser.parse_args()
     if args.step:
         print(f"uptime: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min load)")
@@ -683,6 +731,16 @@ def main() -> None:
         return
     if args.burst:
         burst(*args.burst)
+        return
+    if args.merge:
+        print(f"uptime: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min load)")
+        for n in args.agents:
+            for team_size in args.merge:
+                alone, together, same = team_merge_ms(n, team_size)
+                print(
+                    f"merge N={n} team of {team_size}: one by one {alone:.2f} ms, merge_team {together:.2f} ms CPU a "
+                    f"round ({alone / together:.2f}x), bit-identical {same}"
+                )
         return
     if args.receive:
         for n in args.agents:
