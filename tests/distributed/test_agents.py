@@ -1,7 +1,8 @@
-"""Agent processes (`cfswarm agent`) and the station's distributed pipeline over real Zenoh on loopback: the
-in-process pipeline given the recorded heard/missing/fresh sets computes the same GP states, actions and
-observations bit for bit; an agent killed mid-flight is excluded by its neighbours and hovers, and restarted
-it rejoins with a fresh belief (docs/distribution.md §4-5)."""
+"""Agent processes (`cfswarm agent`) and the station's distributed pipeline over real Zenoh on loopback: cf1 alone,
+cf2 and cf3 a team in one process (docs/distribution.md §9). The in-process pipeline given the recorded
+heard/missing/fresh sets computes the same GP states, actions and observations bit for bit; the team's process
+killed mid-flight has both its agents excluded by their neighbour, both hover, and restarted they rejoin with fresh
+beliefs (docs/distribution.md §4-5)."""
 
 from __future__ import annotations
 
@@ -45,9 +46,10 @@ def distributed_config(tmp_path):
     return path
 
 
-def start_agent(config: Path, name: str) -> subprocess.Popen:
+def start_agent(config: Path, *names: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [str(Path(sys.executable).with_name("cfswarm")), "agent", str(config), "--name", name],
+        [str(Path(sys.executable).with_name("cfswarm")), "agent", str(config)]
+        + [argument for name in names for argument in ("--name", name)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -73,7 +75,7 @@ def test_agent_processes_match_the_in_process_pipeline_through_a_kill_and_a_rest
     seeds = Seeds.from_mission_seed(cfg.mission.seed)
     policy, environment = make_policy(cfg, seeds.policy)
     station = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
-    agents = {name: start_agent(distributed_config, name) for name in names}
+    agents = {"cf1": start_agent(distributed_config, "cf1"), "team": start_agent(distributed_config, "cf2", "cf3")}
     plans = []
     try:
         assert station.wait_for_agents(60.0), f"members: {sorted(station.bus.members())}"
@@ -81,30 +83,31 @@ def test_agent_processes_match_the_in_process_pipeline_through_a_kill_and_a_rest
             plans.append(station.plan(step_inputs(step, len(names))))
         assert all(not station.missing[s] for s in range(3)), station.missing
 
-        agents["cf3"].send_signal(signal.SIGKILL)
-        agents["cf3"].wait(10)
+        agents["team"].send_signal(signal.SIGKILL)
+        agents["team"].wait(10)
         deadline = time.monotonic() + 10
-        while 2 in station.bus.members() and time.monotonic() < deadline:
+        while station.lost_agents() != {1, 2} and time.monotonic() < deadline:
             time.sleep(0.02)
         plans.append(station.plan(step_inputs(3, len(names))))
-        assert station.missing[3] == (2,)
-        assert np.all(np.isnan(plans[3].actions[2]))
-        assert all(2 not in heard for heard in station.heard[3].values()), station.heard[3]
+        assert station.missing[3] == (1, 2)
+        assert np.all(np.isnan(plans[3].actions[1:]))
+        assert station.heard[3] == {(0, 0): ()}, station.heard[3]  # cf1 excluded both after the deadline
 
-        agents["cf3"] = start_agent(distributed_config, "cf3")
-        assert station.bus.wait_for_members([2], 60.0, channel="ready")
+        agents["team"] = start_agent(distributed_config, "cf2", "cf3")
+        assert station.bus.wait_for_members([1, 2], 60.0, channel="ready")
         for step in range(4, 6):
             plans.append(station.plan(step_inputs(step, len(names))))
-        assert station.missing[4] == () and station.fresh[4] == (2,), (station.missing, station.fresh)
-        assert 2 in station.heard[4][(0, 0)]  # rejoined: its neighbours hear it again
+        assert station.missing[4] == () and station.fresh[4] == (1, 2), (station.missing, station.fresh)
+        assert station.heard[4][(0, 0)] == (1, 2)  # rejoined: their neighbour hears them again
     finally:
         station.close()
         for process in agents.values():
             process.send_signal(signal.SIGTERM)
         outputs = {name: process.communicate(timeout=30)[0] for name, process in agents.items()}
-    for name in ("cf1", "cf2"):
+    for name in ("cf1", "team"):
         assert agents[name].returncode == 0, outputs[name]
         assert "steps answered" in outputs[name], outputs[name]
+    assert "agent cf2,cf3 joined" in outputs["team"], outputs["team"]
 
     replay_policy, _ = make_policy(cfg, seeds.policy)
     replay = PolicyPipeline(cfg, replay_policy, environment, seeds.sensor)
