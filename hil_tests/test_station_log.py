@@ -21,7 +21,7 @@ from cfswarm.deploy.recording.recover import recover_log
 from cfswarm.deploy.station import replay as replay_module
 from cfswarm.deploy.station.replay import ReplayError, replay
 from cfswarm.deploy.station.virtual_lab import VirtualLab
-from hil_tests.virtual_flight import fly_virtual, short_config
+from hil_tests.virtual_flight import events_of, fly_virtual, short_config
 
 pytestmark = pytest.mark.slow
 
@@ -83,6 +83,13 @@ def test_replay_is_bit_identical_and_fast(flight_log):
     assert report.compared["/gp/state"] == report.steps >= MIN_STEPS  # every step the flight ran (flight_log)
     assert report.compared["/setpoint"] > 10
     assert report.speed > 2.0  # the benchmark measures it properly; this only catches a collapse
+
+
+def test_the_log_says_the_policy_was_warmed_up_before_takeoff(flight_log):
+    events = events_of(flight_log)  # docs/flight-operations.md §8
+    warmed = [i for i, text in enumerate(events) if text.startswith("policy warm-up: one throwaway step of 3 agents")]
+    takeoff = next(i for i, text in enumerate(events) if "-> taking off" in text)
+    assert len(warmed) == 1 and warmed[0] < takeoff, events
 
 
 def test_a_changed_pipeline_is_caught_at_its_first_divergence(flight_log, monkeypatch):

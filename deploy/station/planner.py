@@ -153,6 +153,20 @@ class PolicyPipeline:
         return beliefs, observation, actions, error
 
 
+def warm_up(cfg: FlightConfig, policy: Policy, environment: EnvConfig, sensor_seed: int) -> None:
+    """One policy step of a throwaway pipeline over `cfg`'s agents, spread on a grid of the workspace: what a
+    process does only on its first step (the grid projector and the explore kernel built and cached, BLAS and
+    LAPACK starting their threads and buffers) done before takeoff instead of on the mission's first step
+    (docs/flight-operations.md §8). `policy` must be an instance of its own: the step goes through its `act`."""
+    n = len(cfg.vehicles)
+    side = int(np.ceil(np.sqrt(n)))
+    along = np.linspace(-0.8, 0.8, side)
+    positions = np.stack(np.meshgrid(along, along), axis=-1).reshape(-1, 2)[:n]
+    PolicyPipeline(cfg, policy, environment, sensor_seed).plan(
+        StepInputs(0, 0, positions, np.ones(n, dtype=bool), np.zeros((n, 2)))
+    )
+
+
 def act(policy: Policy, observation: Observation, n_agents: int) -> tuple[np.ndarray, str | None]:
     """The policy's (N, 2) actions, or NaN for every agent and the error when it raises."""
     try:

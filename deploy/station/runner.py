@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime
+import functools
 import gc
 import hashlib
 import inspect
@@ -26,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any, Callable, Sequence
+
+from threadpoolctl import threadpool_limits
 
 from cfswarm.deploy.config import FlightConfig, config_to_dict, landing_warnings
 from cfswarm.deploy.operator import OperatorCalls
@@ -54,6 +57,7 @@ from cfswarm.deploy.station.inputs import Operator, TickInput, VehicleStatus
 from cfswarm.deploy.station.events import Severity, StationEvent
 from cfswarm.deploy.station.link_watch import LinkWatch
 from cfswarm.deploy.station.loop import Seeds, Station, TickOutput
+from cfswarm.deploy.station.planner import warm_up
 from cfswarm.deploy.station.radio_monitor import RadioMonitor
 from cfswarm.deploy.station.outcome import FlightOutcome
 from cfswarm.deploy.station.phases import IDENTITY_CHECK, PreflightReport, preflight_checks
@@ -80,6 +84,7 @@ AGENTS_JOIN_TIMEOUT_S = 60.0  # a distributed flight's agent processes all joine
 AGENT_SOURCE = "agent"  # events about a distributed flight's agent processes
 POSE_SOURCE = "poses"  # the event saying what the pose forwarder sent, at the end of the loop
 CONFIG_SOURCE = "config"  # a warning about the flight configuration (a landing faster than the firmware follows)
+WARM_UP_SOURCE = "warm-up"  # the throwaway policy step before takeoff (docs/flight-operations.md §8)
 BOOT_POSITION_M = 0.02  # an estimate this close to the filter's boot position has not been fed since a boot
 
 
@@ -203,6 +208,25 @@ def make_policy(cfg: FlightConfig, seed: int):
         cfg.mission.policy, sensor_sigma_n=cfg.mission.sigma_n, row_by_row=cfg.distribution.mode == "zenoh"
     )
     return policy, policy.environment
+
+
+def warm_up_policy(cfg: FlightConfig, seeds: Seeds) -> str | None:
+    """One throwaway policy step before the go/no-go, so that the mission's first step does not pay what only a
+    process's first step does (docs/flight-operations.md §8); the event saying so, or None for a distributed flight
+    (its agents plan). The step runs on a policy instance and a pipeline of its own, from the configuration: the
+    flight's policy, pipeline and seeds are untouched, so the flight and its replay are as they would be without."""
+    if cfg.distribution.mode == "zenoh":
+        return None
+    started = time.perf_counter()
+    try:
+        policy, environment = make_policy(cfg, seeds.policy)
+    except ValueError as error:  # a flight given its own policy (a test's, a script's) may not fly the configured one
+        return f"policy warm-up skipped: mission.policy = {cfg.mission.policy!r}: {error}"
+    warm_up(cfg, policy, environment, seeds.sensor)
+    return (
+        f"policy warm-up: one throwaway step of {len(cfg.vehicles)} agents ({policy.name}) in "
+        f"{1e3 * (time.perf_counter() - started):.0f} ms before takeoff"
+    )
 
 
 def policy_fingerprint(policy) -> str:
@@ -564,6 +588,20 @@ def reboot_locked(
     return preflight(cfg, swarm, mocap)
 
 
+def one_blas_thread(function: Callable[..., Any]) -> Callable[..., Any]:
+    """`function` with the BLAS libraries (numpy's and scipy's OpenBLAS) on one thread while it runs, then as before.
+    The GP's matrices are small (E = 40): a helper thread only adds its start-up and its busy wait to the step it
+    runs in, on the cores the radios, the mocap and the virtual lab need (docs/flight-operations.md §8)."""
+
+    @functools.wraps(function)
+    def on_one_thread(*args: Any, **kwargs: Any) -> Any:
+        with threadpool_limits(limits=1, user_api="blas"):
+            return function(*args, **kwargs)
+
+    return on_one_thread
+
+
+@one_blas_thread
 def fly(
     cfg: FlightConfig,
     swarm,
@@ -634,9 +672,10 @@ def fly(
     summary = FlightSummary(None, report)
     if check_only or not report.passed:
         return summary
-    uploading = time.monotonic()
+    passed_at = time.monotonic()
+    warmed_up = warm_up_policy(cfg, seeds)
     uploaded = upload_mission_trajectories(cfg, links, mocap)
-    if time.monotonic() - uploading > PREFLIGHT_STALE_S:  # no pose reached the estimators meanwhile
+    if time.monotonic() - passed_at > PREFLIGHT_STALE_S:  # no pose reached the estimators meanwhile
         report = summary.preflight = preflight(cfg, swarm, mocap)
         if not report.passed:
             return summary
@@ -684,6 +723,8 @@ def fly(
             station_recorder.event(
                 StationEvent(time.monotonic_ns(), Severity.INFO, policy_fingerprint(policy), POLICY_SOURCE)
             )
+            if warmed_up is not None:
+                station_recorder.event(StationEvent(time.monotonic_ns(), Severity.INFO, warmed_up, WARM_UP_SOURCE))
             for line in uploaded:
                 station_recorder.event(StationEvent(time.monotonic_ns(), Severity.INFO, line, TRAJECTORY_SOURCE))
             for line in contract.overrides:
