@@ -46,6 +46,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     os.nice(args.nice)  # first: the imports and the policy's loading below are most of an agent's start-up CPU
+    # Before numpy loads its BLAS: one thread. An agent's products are of 40 x 40 states and its team's rows, too small
+    # to share out, and each process's pool of one spinning thread per core competes with the other agent processes
+    # (7 team processes at 49 agents: a first step's belief maps took 144-190 ms of wall time for 6.6 ms of CPU).
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
     from cfswarm.consensus.zenoh_transport import DistributionError
     from cfswarm.deploy.agent.process import AgentTeam
     from cfswarm.deploy.agent.settings import participant_settings
