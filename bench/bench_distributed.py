@@ -22,6 +22,7 @@ weights. The machine is shared: note `uptime` with the figures and compare the r
 Usage: python bench/bench_distributed.py [--agents 3 10 30] [--rounds 60] [--mesh] [--teams 1 7]
        python bench/bench_distributed.py [--agents 3 10 30] --against REV --repeats 2
        python bench/bench_distributed.py --flight 49 [--mission-s 4] [--agents-per-process 7]
+       python bench/bench_distributed.py --pipeline 49 --teams 7 1 [--steps 25]  (the distributed step, no lab)
        python bench/bench_distributed.py --receive [--agents 3 10 30 49]   (one agent's receive path alone)
        python bench/bench_distributed.py --merge 1 7 25 [--agents 49]  (a team's merges: one call against one by one)
        python bench/bench_distributed.py --floor 5 7000   (Zenoh's own CPU per message: 5 subscribers, 7 KB)
@@ -229,6 +230,79 @@ def flight(n: int, mission_s: float, folder: Path, agents_per_process: int = 1) 
         f"ms p99 {np.percentile(plan_ms, 99):.0f} ms (period {period_ms:.0f} ms); steps with a missing reply "
         f"{missing_steps}; {landed}/{n} landed at the mission's end; "
         f"replay --verify exit {done.returncode}: {verdict or done.stdout.strip()[-300:]}"
+    )
+
+
+# -- the distributed policy step without the lab --------------------------------------------------------------
+def pipeline_steps(n: int, team_size: int, steps: int) -> None:
+    """The station's end of `cfswarm dry-run --distributed`'s flight at n vehicles (bench_scale's mission) and its
+    agent processes in teams of `team_size` (launcher.JoinedAgents), without the virtual lab and the radios: `plan`
+    of `steps` policy steps of random poses, paced at the policy period as a flight paces them. Prints the first
+    step apart (its processes' first use of every code path), the others' plan and broadcast -> last reply p50 / p99,
+    and the CPU per step of the agent processes together and of the station."""
+    root = Path(__file__).resolve().parents[1]
+    sys.path[:0] = [str(root / "bench"), str(root)]
+    from bench_scale import scale_config
+    from cfswarm.deploy.agent.launcher import JoinedAgents
+    from cfswarm.deploy.station.planner import StepInputs
+
+    cfg = scale_config(n, -(-n // 17), "broadcast", 4.0, "crazyradio-pa")
+    cfg = dataclasses.replace(cfg, distribution=dataclasses.replace(cfg.distribution, agents_per_process=team_size))
+    period_s = cfg.workspace.policy_step_s
+    joining = time.monotonic()
+    with JoinedAgents(cfg, root) as agents:
+        ready_s = time.monotonic() - joining
+        pipeline = agents.pipeline
+        put, replies_in = pipeline.bus.put, {}
+
+        def timed_put(*args: object) -> int:
+            replies_in["put"] = time.perf_counter()
+            return put(*args)
+
+        pipeline.bus.put = timed_put
+        beliefs = pipeline.beliefs
+
+        def timed_beliefs(*args: object):  # called once the step's replies are in (or its deadline passed)
+            replies_in["in"] = time.perf_counter()
+            return beliefs(*args)
+
+        pipeline.beliefs = timed_beliefs
+        clock = os.sysconf("SC_CLK_TCK")
+
+        def agents_cpu_s() -> float:
+            total = 0
+            for process in agents.processes.values():
+                fields = Path(f"/proc/{process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                total += int(fields[11]) + int(fields[12])  # utime, stime
+            return total / clock
+
+        rng = np.random.default_rng(0)
+        plan_ms, reply_ms, missing = [], [], 0
+        for step in range(steps):
+            if step == 1:
+                cpu_agents, cpu_station = agents_cpu_s(), time.process_time()
+            inputs = StepInputs(
+                step,
+                1_000_000_000 + step * int(period_s * 1e9),
+                rng.uniform(-0.9, 0.9, (n, 2)),
+                np.ones(n, dtype=bool),
+                rng.uniform(-0.05, 0.05, (n, 2)),
+            )
+            started = time.perf_counter()
+            pipeline.plan(inputs)
+            plan_ms.append((time.perf_counter() - started) * 1e3)
+            reply_ms.append((replies_in["in"] - replies_in["put"]) * 1e3)
+            missing += bool(pipeline.missing[step])
+            time.sleep(max(0.0, period_s - plan_ms[-1] / 1e3))
+        cpu_agents, cpu_station = agents_cpu_s() - cpu_agents, time.process_time() - cpu_station
+    later = steps - 1
+    print(
+        f"pipeline N={n}, {len(agents.processes)} processes (teams of up to {team_size}), ready after {ready_s:.0f} s: "
+        f"first step plan {plan_ms[0]:.0f} ms (broadcast -> last reply {reply_ms[0]:.0f} ms); the next {later}: plan "
+        f"p50 {np.percentile(plan_ms[1:], 50):.0f} / p99 {np.percentile(plan_ms[1:], 99):.0f} ms, broadcast -> last "
+        f"reply p50 {np.percentile(reply_ms[1:], 50):.0f} / p99 {np.percentile(reply_ms[1:], 99):.0f} ms (period "
+        f"{period_s * 1e3:.0f} ms); CPU a step: agents {cpu_agents / later * 1e3:.0f} ms, station "
+        f"{cpu_station / later * 1e3:.0f} ms; steps with a reply missing {missing} (load {os.getloadavg()[0]:.1f})"
     )
 
 
@@ -690,6 +764,8 @@ def main() -> None:
     parser.add_argument(
         "--agents-per-process", type=int, default=1, metavar="K", help="with --flight: teams of K agents per process"
     )
+    parser.add_argument("--pipeline", type=int, metavar="N", help="the distributed step at N vehicles, no lab")
+    parser.add_argument("--steps", type=int, default=25, help="with --pipeline: policy steps")
     parser.add_argument("--against", help="an earlier commit: its own bench on its own code, in the same run")
     parser.add_argument("--repeats", type=int, default=1, help="with --against: runs of each side, alternating")
     parser.add_argument("--flight", type=int, metavar="N", help="a distributed dry-run flight of N vehicles instead")
@@ -746,6 +822,11 @@ def main() -> None:
         for n in args.agents:
             degree, us = receive_us(n)
             print(f"receive N={n} degree {degree}: {us:.0f} us CPU a round")
+        return
+    if args.pipeline:
+        print(f"uptime: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min load)")
+        for team_size in args.teams:
+            pipeline_steps(args.pipeline, team_size, args.steps)
         return
     if args.flight:
         with tempfile.TemporaryDirectory() as folder:
