@@ -53,10 +53,12 @@ MIN_STEPS = 3  # what the replay tests below need to compare and to diverge on
 
 @pytest.fixture(scope="module")
 def flight_log(tmp_path_factory, toc_cache):
-    """A landed 2 s flight's log with at least MIN_STEPS policy steps. Under `make test` a flight in the other
-    worker has starved this one to 0-4 of its 10 steps (2 of 3 suite runs on 2026-12-17; not reproduced alone or
-    beside the neighbouring hil files, not root-caused): such a flight is flown again, up to 3 times, since what
-    these tests check is the replay of a log, and step timing is bench_loop's and bench_scale's to measure."""
+    """A landed 2 s flight's log with at least MIN_STEPS policy steps. Under `make test` the other worker's flights
+    have starved this one to 0-4 of its 10 steps (2 of 3 suite runs on 2026-12-17). Each 0-step flight was landed
+    during its takeoff by the safety layer, as it must be, because the virtual lab sharing the loaded cores fell
+    behind: 250 ms without a mocap frame, or a world in slow motion at the takeoff check. The mission phase, where
+    steps start, never came (BENCHMARKS.md, "a 3-vehicle flight with 0 policy steps"). Such a flight is flown again,
+    up to 3 times: these tests check the replay of a log, and step timing is bench_loop's and bench_scale's."""
     starved = []
     for attempt in range(3):
         path = tmp_path_factory.mktemp("flight") / "flight.mcap"
