@@ -321,9 +321,10 @@ class FaultInjector:
         self.stopped_at = time.monotonic() - self._t0 if self._started.is_set() else 0.0
 
 
-def _truth_at_rest(lab, settle_s: float = 3.0) -> dict:
+def _truth_at_rest(lab, settle_s: float = 5.0) -> dict:
     """Each virtual Crazyflie's true state once it has come to rest (one whose motors the firmware just
-    stopped is still falling when the loop ends)."""
+    stopped is still falling when the loop ends). The firmware's flying state outlasts the motors by 2 s, and
+    a vehicle stopped in the air by stop setpoints is locked about 2.5 s later (docs/lab-path.md §11)."""
     deadline = time.monotonic() + settle_s
     while any(cf.is_flying for cf in lab.swarm.crazyflies) and time.monotonic() < deadline:
         time.sleep(0.05)

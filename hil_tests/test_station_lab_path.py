@@ -110,8 +110,10 @@ def test_firmware_that_needs_arming_is_armed_and_flies_and_one_that_does_not_lif
     with FlightLog.open(log_path) as log:
         events = [m.data.message for m in log.messages([topics.EVENTS])]
     assert "cf2: mission -> landing (mission complete)" in events
-    lifted = [e for e in events if e.startswith("cf3: taking off -> landing (did not lift off: it reports not flying")]
-    assert lifted, events
+    # Its motors are commanded but produce no thrust: F's flying state follows the commands (docs/lab-path.md §11), so
+    # it reports flying and the mocap tells that it stayed on the floor.
+    lifted = [e for e in events if e.startswith("cf3: taking off -> landing (did not lift off: mocap height 0.00 m")]
+    assert lifted, [e for e in events if e.startswith("cf3")]
     assert "cf1: taking off -> mission (mission start)" in events
 
 
