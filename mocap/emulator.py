@@ -19,6 +19,7 @@ import math
 import multiprocessing as mp
 import select
 import socket
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
@@ -193,12 +194,14 @@ class NatNetEmulator:
         self.command_socket.close()
         self.data_socket.close()
 
-    def run(self, duration_s: float | None = None) -> None:
+    def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
+        """Serve until `duration_s` has passed, `stop` is set (checked at least once a frame period), the control
+        connection says stop, or it closes."""
         period = 1.0 / self.config.rate_hz
         next_frame = time.monotonic()
         end = math.inf if duration_s is None else next_frame + duration_s
         readers: list = [self.command_socket] + ([self.control] if self.control is not None else [])
-        while self.running and time.monotonic() < end:
+        while self.running and time.monotonic() < end and not (stop is not None and stop.is_set()):
             now = time.monotonic()
             wake = min(next_frame, self.outbox[0][0]) if self.outbox else next_frame
             readable, _, _ = select.select(readers, [], [], max(0.0, wake - now))

@@ -1,4 +1,4 @@
-"""The stop signals of a command that serves until it is told to stop (`virtual-swarm`, `virtual-lab`)."""
+"""The stop signals of a command that serves until it is told to stop (docs/flight-operations.md §7)."""
 
 from __future__ import annotations
 

@@ -11,7 +11,6 @@ import argparse
 import gc
 import logging
 import os
-import signal
 import sys
 import threading
 from pathlib import Path
@@ -46,11 +45,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     os.nice(args.nice)  # first: the imports and the policy's loading below are most of an agent's start-up CPU
-    # Before numpy loads its BLAS: one thread. An agent's products are of 40 x 40 states and its team's rows, too small
-    # to share out, and each process's pool of one spinning thread per core competes with the other agent processes
-    # (7 team processes at 49 agents: a first step's belief maps took 144-190 ms of wall time for 6.6 ms of CPU).
-    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(variable, "1")
+    from cfswarm.deploy.commands._signals import stop_on_signals
+
+    # Installed before the set-up, whatever the process inherited (docs/flight-operations.md §7): a signal during
+    # the policy's loading or the wait for the other members ends the agent as soon as the set-up is done.
+    with stop_on_signals() as stop:
+        return _serve(args, stop)
+
+
+def _serve(args: argparse.Namespace, stop: threading.Event) -> int:
+    from threadpoolctl import threadpool_limits
+
     from cfswarm.consensus.zenoh_transport import DistributionError
     from cfswarm.deploy.agent.process import AgentTeam
     from cfswarm.deploy.agent.settings import participant_settings
@@ -93,9 +98,6 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(1)
     team = ",".join(args.name)
     logging.basicConfig(level=logging.WARNING, format=f"{team}: %(levelname)s %(message)s")
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, lambda *_: stop.set())
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)
         timer.daemon = True
@@ -107,9 +109,14 @@ def run(args: argparse.Namespace) -> int:
     # deadline (docs/distribution.md §9; the station does the same, docs/radio-model.md §12). What the steps allocate
     # is still collected.
     gc.freeze()
+    # BLAS on one thread, as in the station's flight (docs/flight-operations.md §8): an agent's products are of 40 x 40
+    # states and its team's rows, too small to share out, and a pool's helper thread per core, busy-waiting after each
+    # product, competes with the other agent processes (7 team processes at 49 agents: a first step's belief maps took
+    # 144-190 ms of wall time for 6.6 ms of CPU).
     try:
         print(f"agent {team} joined {settings.prefix} (listening on {settings.listen[0]})", flush=True)
-        stats = agents.run(stop)
+        with threadpool_limits(limits=1, user_api="blas"):
+            stats = agents.run(stop)
     finally:
         agents.close()
     print(

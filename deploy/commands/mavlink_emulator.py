@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
+import threading
 
 NAME = "mavlink-emulator"
 HELP = (
@@ -61,6 +61,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cfswarm.deploy.commands._signals import stop_on_signals
+
+    with stop_on_signals() as stop:  # before the set-up, whatever the process inherited (docs/flight-operations.md §7)
+        return _serve(args, stop)
+
+
+def _serve(args: argparse.Namespace, stop: threading.Event) -> int:
     from cfswarm.deploy.mavlink_emulator import FaultConfig, MavlinkEmulator
     from cfswarm.deploy.radio.mavlink_signing import load_signing_keys
 
@@ -106,11 +113,7 @@ def run(args: argparse.Namespace) -> int:
     for vehicle, url in zip(emulator.vehicles, emulator.urls):
         print(f"system {vehicle.system_id}: {url} ({signed})", flush=True)
     try:
-        deadline = time.monotonic() + args.duration if args.duration > 0 else None
-        while deadline is None or time.monotonic() < deadline:
-            time.sleep(0.1)
-    except KeyboardInterrupt:
-        pass
+        stop.wait(args.duration if args.duration > 0 else None)
     finally:
         emulator.stop()
         if board is not None:

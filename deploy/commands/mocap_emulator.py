@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 
 from cfswarm.deploy.commands._arguments import integer
 
@@ -110,6 +111,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cfswarm.deploy.commands._signals import stop_on_signals
+
+    with stop_on_signals() as stop:  # before the set-up, whatever the process inherited (docs/flight-operations.md §7)
+        return _serve(args, stop)
+
+
+def _serve(args: argparse.Namespace, stop: threading.Event) -> int:
     from cfswarm.mocap.emulator import EmulatorConfig, NatNetEmulator
     from cfswarm.mocap.truth import TruthBoard
 
@@ -155,9 +163,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     try:
-        emulator.run(args.duration)
-    except KeyboardInterrupt:
-        pass
+        emulator.run(args.duration, stop)
     finally:
         emulator.close()
         board.close()

@@ -27,20 +27,10 @@ def _ping(port: int) -> bool:
         s.close()
 
 
-def _as_a_background_job(*argv: str) -> list[str]:
-    """The command line started as a script's `cmd &` starts it (a shell without job control: make, CI): with
-    SIGINT ignored, which exec keeps (docs/flight-operations.md §7)."""
-    command = [sys.executable, "-m", "cfswarm", *argv]
-    exec_ignoring_sigint = (
-        "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); os.execv(sys.argv[1], sys.argv[1:])"
-    )
-    return [sys.executable, "-c", exec_ignoring_sigint, *command]
-
-
-def test_serves_count_crazyflies_prints_uris_and_stops_on_interrupt():
+def test_serves_count_crazyflies_prints_uris_and_stops_on_interrupt(as_a_background_job):
     base = free_udp_port_range(3)
     proc = subprocess.Popen(
-        _as_a_background_job(
+        as_a_background_job(
             "virtual-swarm",
             "--count",
             "3",
