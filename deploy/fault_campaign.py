@@ -323,10 +323,13 @@ class FaultInjector:
 
 def _truth_at_rest(lab, settle_s: float = 5.0) -> dict:
     """Each virtual Crazyflie's true state once it has come to rest (one whose motors the firmware just
-    stopped is still falling when the loop ends). The firmware's flying state outlasts the motors by 2 s, and
-    a vehicle stopped in the air by stop setpoints is locked about 2.5 s later (docs/lab-path.md §11)."""
+    stopped is still falling when the loop ends): on the floor and not flying. The firmware's flying state is no
+    sign of rest: it outlasts the motors by 2 s, a vehicle stopped in the air by stop setpoints is locked about
+    2.5 s later, and a locked one is not flying while it falls (docs/lab-path.md §11)."""
     deadline = time.monotonic() + settle_s
-    while any(cf.is_flying for cf in lab.swarm.crazyflies) and time.monotonic() < deadline:
+    while time.monotonic() < deadline and (
+        any(cf.is_flying for cf in lab.swarm.crazyflies) or not lab.swarm.physics.on_ground.all()
+    ):
         time.sleep(0.05)
     return {
         cf.name: {
