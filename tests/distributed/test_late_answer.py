@@ -7,25 +7,24 @@ and acts on the newest. The slow agent is one the test holds back, so nothing re
 from __future__ import annotations
 
 import json
-import socket
 import threading
 
 import jsonschema
 import numpy as np
 import pytest
 
-from cfswarm.consensus.zenoh_transport import Sealed, write_flight_key
+from cfswarm.consensus.zenoh_transport import Sealed
 from cfswarm.deploy.agent.process import AgentTeam
 from cfswarm.deploy.agent.protocol import AgentReply, StepBroadcast
 from cfswarm.deploy.agent.settings import participant_settings
 from cfswarm.deploy.agent.station_side import DistributedPipeline
-from cfswarm.deploy.config import default_dry_run_config_path, load_config
+from cfswarm.deploy.config import load_config
 from cfswarm.deploy.recording import topics
 from cfswarm.deploy.recording.reader import decode_json
 from cfswarm.deploy.recording.recorder import encode_json
 from cfswarm.deploy.station.flight_log import late_answer_message, read_distributed_records
 from cfswarm.deploy.station.loop import Seeds
-from cfswarm.deploy.station.planner import PolicyPipeline, StepInputs
+from cfswarm.deploy.station.planner import PolicyPipeline
 from cfswarm.deploy.station.runner import make_policy
 
 SLOW, HELD_STEP, STEPS = 1, 2, 6
@@ -54,60 +53,12 @@ class HeldAgent(AgentTeam):
 
 
 @pytest.fixture
-def cfg(tmp_path):
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    write_flight_key(tmp_path / "flight.key")
-    text = default_dry_run_config_path().read_text() + (
-        f'\n[distribution]\nmode = "zenoh"\nkey_file = "{tmp_path / "flight.key"}"\n'
-        f'station = "tcp/127.0.0.1:{port}"\nprefix = "cfswarm/test-late-{port}"\n'
-        "round_deadline_s = 0.6\nreply_deadline_s = 0.1\n"  # a loaded machine keeps the rounds; a held step waits 0.7 s
-    )
-    (tmp_path / "late.toml").write_text(text)
-    return load_config(tmp_path / "late.toml")
+def cfg(distributed):
+    # a loaded machine keeps the rounds; a held step waits 0.7 s
+    return load_config(distributed.config("late", 0.6, 0.1))
 
 
-def step_inputs(step: int, n: int) -> StepInputs:
-    rng = np.random.default_rng(200 + step)
-    return StepInputs(
-        step,
-        1_000_000_000 + step * 200_000_000,
-        rng.uniform(-0.4, 0.4, (n, 2)),  # close together: every agent hears the others
-        np.ones(n, dtype=bool),
-        rng.uniform(-0.05, 0.05, (n, 2)),
-    )
-
-
-def start_agents(cfg, seeds: Seeds) -> list[AgentTeam]:
-    """Every agent of `cfg` on its own Zenoh session in this process (each waits for the others to join)."""
-    agents: list[AgentTeam | BaseException | None] = [None] * len(cfg.vehicles)
-
-    def build(i: int) -> None:
-        try:
-            policy, environment = make_policy(cfg, seeds.policy)
-            settings = participant_settings(cfg, station=False)
-            if i == SLOW:
-                agents[i] = HeldAgent(cfg, [i], policy, environment, settings, seeds.policy)
-            else:
-                agents[i] = AgentTeam(cfg, [i], policy, environment, settings, seeds.policy)
-        except BaseException as error:  # noqa: BLE001 - reported below, on the test's thread
-            agents[i] = error
-
-    builders = [threading.Thread(target=build, args=(i,)) for i in range(len(agents))]
-    for builder in builders:
-        builder.start()
-    for builder in builders:
-        builder.join(60.0)
-    built = [a for a in agents if isinstance(a, AgentTeam)]
-    if len(built) != len(agents):
-        for agent in built:
-            agent.close()
-        raise AssertionError(f"agents did not start: {agents}")
-    return built
-
-
-def replayed(cfg, seeds: Seeds, states, late_answers) -> tuple[list, tuple[np.ndarray, np.ndarray]]:
+def replayed(cfg, seeds: Seeds, states, late_answers, inputs) -> tuple[list, tuple[np.ndarray, np.ndarray]]:
     """The in-process pipeline given a log's records: its plans, and the late agent's own row after the held step
     (which the step's record blanks) in the log's form: (matrix_upper, vector)."""
     names = [v.name for v in cfg.vehicles]
@@ -115,17 +66,18 @@ def replayed(cfg, seeds: Seeds, states, late_answers) -> tuple[list, tuple[np.nd
     replay = PolicyPipeline(cfg, policy, environment, seeds.sensor)
     read_distributed_records(replay, names, states, late_answers)
     plans, late_row = [], None
-    for step in range(STEPS):
-        plans.append(replay.plan(step_inputs(step, len(names))))
+    for step, step_inputs in enumerate(inputs):
+        plans.append(replay.plan(step_inputs))
         if step == HELD_STEP:
             matrix = replay.consensus.sums.matrix[SLOW]
             late_row = (matrix[np.triu_indices(len(matrix))], replay.consensus.sums.vector[SLOW].copy())
     return plans, late_row
 
 
-def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(cfg):
+def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(cfg, distributed):
     names = [v.name for v in cfg.vehicles]
     n = len(names)
+    inputs = [distributed.step_inputs(step, n, seed=200) for step in range(STEPS)]
     seeds = Seeds.from_mission_seed(cfg.mission.seed)
     policy, environment = make_policy(cfg, seeds.policy)
     station = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
@@ -138,13 +90,15 @@ def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(
         late_messages.extend(late_answer_message(0, names, late) for late in station.late_answers())
 
     try:
-        agents = start_agents(cfg, seeds)
+        agents = distributed.start_teams(
+            cfg, seeds, [(i,) for i in range(n)], kind=lambda members: HeldAgent if members == (SLOW,) else AgentTeam
+        )
         runners = [threading.Thread(target=agent.run, args=(stop,), daemon=True) for agent in agents]
         for runner in runners:
             runner.start()
         assert station.wait_for_agents(30.0), f"members: {sorted(station.bus.members())}"
         for step in range(STEPS):
-            plans.append(station.plan(step_inputs(step, n)))
+            plans.append(station.plan(inputs[step]))
             record_late_answers()
         for _ in range(500):  # the ticks after the last step
             if {HELD_STEP, SKIPPED_STEP} <= {m["step"] for m in late_messages}:
@@ -179,20 +133,14 @@ def test_a_late_reply_is_recorded_and_the_flight_replays_bit_for_bit_through_it(
     ]
     held_state = next(m for m in late_read if m["step"] == HELD_STEP)
 
-    again, late_row = replayed(cfg, seeds, states_read, late_read)
+    again, late_row = replayed(cfg, seeds, states_read, late_read, inputs)
     assert np.array_equal(late_row[0], held_state["matrix_upper"]) and np.array_equal(late_row[1], held_state["vector"])
-    for step, (flown, plan) in enumerate(zip(plans, again)):
-        for field in ("matrices", "vectors", "mean", "std", "samples"):
-            assert np.array_equal(getattr(plan.beliefs, field), getattr(flown.beliefs, field), equal_nan=True), (
-                step,
-                field,
-            )
-        assert np.array_equal(plan.actions, flown.actions, equal_nan=True), (step, plan.actions, flown.actions)
-        assert np.array_equal(plan.observation.images, flown.observation.images, equal_nan=True), step
+    distributed.assert_replays_bit_for_bit(plans, again)
+    for flown, plan in zip(plans, again):
         # and the step's /gp/state record replays as recorded: the late agent missing, its heard sets unknown then
         assert [plan.exchange.agent_record(i) for i in range(n)] == [flown.exchange.agent_record(i) for i in range(n)]
     assert np.all(again[-1].beliefs.samples[[i for i in range(n) if i not in station.missing[STEPS - 1]]] == STEPS)
 
     # without the late answers (the replies dropped, as before) the late agent's node misses its rounds
-    _, dropped_row = replayed(cfg, seeds, states_read, ())
+    _, dropped_row = replayed(cfg, seeds, states_read, (), inputs)
     assert not np.array_equal(dropped_row[1], held_state["vector"])

@@ -6,7 +6,6 @@ session ends (its process died), the station sees both members gone and the rema
 from __future__ import annotations
 
 import dataclasses
-import socket
 import threading
 import time
 
@@ -15,14 +14,11 @@ import pytest
 
 from cfswarm.consensus.message import GPStateMessage
 from cfswarm.consensus.node import GPNode, merge_team
-from cfswarm.consensus.zenoh_transport import write_flight_key
 from cfswarm.deploy.agent.launcher import agent_command, agent_teams
-from cfswarm.deploy.agent.process import AgentTeam
 from cfswarm.deploy.agent.settings import participant_settings
 from cfswarm.deploy.agent.station_side import DistributedPipeline
 from cfswarm.deploy.config import ConfigError, default_dry_run_config_path, load_config, loads_config
 from cfswarm.deploy.station.loop import Seeds
-from cfswarm.deploy.station.planner import PolicyPipeline, StepInputs
 from cfswarm.deploy.station.runner import make_policy
 
 TEAMS = ((0, 1), (2,))
@@ -30,70 +26,26 @@ STEPS = 3
 
 
 @pytest.fixture
-def cfg(tmp_path):
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    write_flight_key(tmp_path / "flight.key")
-    text = default_dry_run_config_path().read_text() + (
-        f'\n[distribution]\nmode = "zenoh"\nkey_file = "{tmp_path / "flight.key"}"\n'
-        f'station = "tcp/127.0.0.1:{port}"\nprefix = "cfswarm/test-team-{port}"\n'
-        "round_deadline_s = 1.0\nreply_deadline_s = 4.0\nagents_per_process = 2\n"  # generous: a loaded machine
-    )
-    (tmp_path / "team.toml").write_text(text)
-    return load_config(tmp_path / "team.toml")
+def cfg(distributed):
+    # generous deadlines: a loaded machine
+    return load_config(distributed.config("team", 1.0, 4.0, "agents_per_process = 2\n"))
 
 
-def step_inputs(step: int, n: int) -> StepInputs:
-    rng = np.random.default_rng(300 + step)
-    return StepInputs(
-        step,
-        1_000_000_000 + step * 200_000_000,
-        rng.uniform(-0.4, 0.4, (n, 2)),  # close together: every agent hears the others
-        np.ones(n, dtype=bool),
-        rng.uniform(-0.05, 0.05, (n, 2)),
-    )
-
-
-def start_teams(cfg, seeds: Seeds) -> list[AgentTeam]:
-    """The teams on their own Zenoh sessions in this process, built in parallel (each waits for the others)."""
-    teams: list[AgentTeam | BaseException | None] = [None] * len(TEAMS)
-
-    def build(k: int) -> None:
-        try:
-            policy, environment = make_policy(cfg, seeds.policy)
-            settings = participant_settings(cfg, station=False)
-            teams[k] = AgentTeam(cfg, TEAMS[k], policy, environment, settings, seeds.policy)
-        except BaseException as error:  # noqa: BLE001 - reported below, on the test's thread
-            teams[k] = error
-
-    builders = [threading.Thread(target=build, args=(k,)) for k in range(len(TEAMS))]
-    for builder in builders:
-        builder.start()
-    for builder in builders:
-        builder.join(60.0)
-    built = [t for t in teams if isinstance(t, AgentTeam)]
-    if len(built) != len(TEAMS):
-        for team in built:
-            team.close()
-        raise AssertionError(f"teams did not start: {teams}")
-    return built
-
-
-def test_a_team_merges_co_located_and_remote_neighbours_and_replays_bit_for_bit(cfg):
+def test_a_team_merges_co_located_and_remote_neighbours_and_replays_bit_for_bit(cfg, distributed):
     n = len(cfg.vehicles)
+    inputs = [distributed.step_inputs(step, n, seed=300) for step in range(STEPS + 1)]
     seeds = Seeds.from_mission_seed(cfg.mission.seed)
     policy, environment = make_policy(cfg, seeds.policy)
     station = DistributedPipeline(cfg, policy, environment, seeds.sensor, participant_settings(cfg, station=True))
     stop, runners, teams, plans = threading.Event(), [], [], []
     try:
-        teams = start_teams(cfg, seeds)
+        teams = distributed.start_teams(cfg, seeds, TEAMS)
         runners = [threading.Thread(target=team.run, args=(stop,), daemon=True) for team in teams]
         for runner in runners:
             runner.start()
         assert station.wait_for_agents(30.0), f"members: {sorted(station.bus.members())}"
         for step in range(STEPS):
-            plans.append(station.plan(step_inputs(step, n)))
+            plans.append(station.plan(inputs[step]))
         assert all(station.missing[s] == () for s in range(STEPS)), station.missing
         for step in range(STEPS):  # each member heard its team mate (in memory) and the remote agent (over Zenoh)
             assert station.heard[step][(0, 0)] == (1, 2) and station.heard[step][(0, 1)] == (0, 2), station.heard
@@ -105,7 +57,7 @@ def test_a_team_merges_co_located_and_remote_neighbours_and_replays_bit_for_bit(
         while station.lost_agents() != {0, 1} and time.monotonic() < deadline:
             time.sleep(0.02)
         assert station.lost_agents() == {0, 1}
-        plans.append(station.plan(step_inputs(STEPS, n)))
+        plans.append(station.plan(inputs[STEPS]))
         assert station.missing[STEPS] == (0, 1) and np.all(np.isnan(plans[STEPS].actions[:2]))
         assert station.heard[STEPS][(0, 2)] == (), station.heard[STEPS]  # it excluded both after the deadline
     finally:
@@ -116,18 +68,7 @@ def test_a_team_merges_co_located_and_remote_neighbours_and_replays_bit_for_bit(
             team.close()
         station.close()
 
-    replay_policy, _ = make_policy(cfg, seeds.policy)
-    replay = PolicyPipeline(cfg, replay_policy, environment, seeds.sensor)
-    replay.heard, replay.missing, replay.fresh = station.heard, station.missing, station.fresh
-    for step, flown in enumerate(plans):
-        again = replay.plan(step_inputs(step, n))
-        for field in ("matrices", "vectors", "mean", "std", "samples"):
-            assert np.array_equal(getattr(again.beliefs, field), getattr(flown.beliefs, field), equal_nan=True), (
-                step,
-                field,
-            )
-        assert np.array_equal(again.actions, flown.actions, equal_nan=True), (step, again.actions, flown.actions)
-        assert np.array_equal(again.observation.images, flown.observation.images, equal_nan=True), step
+    distributed.assert_replays_bit_for_bit(plans, distributed.replay(cfg, seeds, station, inputs))
     assert np.all(plans[STEPS - 1].beliefs.samples == STEPS)  # the rounds carried every reading to everyone
     assert np.any(plans[STEPS - 1].actions != 0)
 
