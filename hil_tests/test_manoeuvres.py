@@ -99,6 +99,21 @@ def test_a_stop_is_repeated_so_that_one_that_is_lost_still_stops_the_motors(rig,
     assert vehicle.true_position[2] < start[2] + 0.05
 
 
+def test_a_stop_while_still_flying_leaves_the_vehicle_ready_to_fly_again(rig, link, wait_until, take_off):
+    """A landing that did not touch down, stopped at the floor: the motors stop while the vehicle still counts as
+    flying (2 s after its last thrust). The stop hands the commander to the stopped planner, whose null setpoint
+    feeds the commander watchdog, so the vehicle neither levels out nor locks: the next flight needs no reboot.
+    A bare stop setpoint locked it 2.5 s later (docs/lab-path.md §11)."""
+    vehicle = rig.truth(0)
+    start = hover_after_streaming(link, take_off, height=0.06)  # low: its drop is no crash
+    link.stop()
+    wait_until(link, lambda t: t.position[2] < start[2] + 0.02, 2.0, "the vehicle on the floor")
+    assert vehicle.supervisor.flying, "the firmware's flying state outlasts the motors by 2 s"
+    time.sleep(3.0)
+    assert not vehicle.supervisor.flying and not vehicle.supervisor.crashed
+    assert not vehicle.supervisor.locked, vehicle.supervisor.lock_reason
+
+
 def test_a_streamed_setpoint_ends_the_repeats_of_a_manoeuvre(rig, link, take_off):
     hover_after_streaming(link, take_off)
     lossy(rig.truth(0), LOSE_ALL)

@@ -133,13 +133,16 @@ def encode_land(duration_s: float, height_m: float = 0.0) -> list[bytes]:
 
 
 def encode_stop() -> list[bytes]:
-    """Every Crazyflie of the radio stops its motors: the high-level stop, then the stop setpoint (no latch)."""
+    """Every Crazyflie of the radio stops its motors: the high-level stop, the stop setpoint (no latch), then the
+    notify-setpoint-stop that hands the commander to the stopped planner (so that a vehicle still flying is not
+    locked by the commander watchdog), the three packets CflibLink sends one of them (docs/lab-path.md §11)."""
     from cflib.crazyflie.commander import SET_SETPOINT_CHANNEL, TYPE_STOP
     from cflib.crazyflie.high_level_commander import HighLevelCommander
 
     return [
         _high_level(struct.pack("<BB", HighLevelCommander.COMMAND_STOP, HighLevelCommander.ALL_GROUPS)),
         _generic_setpoint(SET_SETPOINT_CHANNEL, struct.pack("<B", TYPE_STOP)),
+        _notify_setpoint_stop(),
     ]
 
 

@@ -431,21 +431,24 @@ class CflibLink:
         self._high_level().start_trajectory(trajectory_id, time_scale, relative_position=relative)
 
     def stop(self, broadcast: bool = False) -> None:
-        """Motors off now: stops the planner and sends the stop setpoint (no latch), 10 times in 0.5 s, since
-        a stop that is lost leaves the motors running (docs/lab-path.md §8). `broadcast`: the radio's broadcast
-        carried it, with its own repeats (docs/radio-model.md §11); this link only ends its manoeuvre."""
+        """Motors off now: stops the planner, sends the stop setpoint (no latch) and hands the commander back to the
+        stopped planner, 10 times in 0.5 s, since a stop that is lost leaves the motors running (docs/lab-path.md
+        §8). The hand-over is cflib's own idiom after a stop: the stopped planner's null setpoint keeps the motors
+        off, where a bare stop setpoint, with nothing after it, trips the commander watchdog of a Crazyflie that is
+        still flying and locks it 2.5 s later (docs/lab-path.md §11). `broadcast`: the radio's broadcast carried
+        it, with its own repeats (docs/radio-model.md §11); this link only ends its manoeuvre."""
+        self._low_level_streaming = False  # the planner holds the commander: a takeoff needs no hand-over first
         if broadcast:
             self._manoeuvres.cancel()
-            self._low_level_streaming = True
             return
         cf = self._cf_connected()
 
         def send() -> None:
             cf.high_level_commander.stop()
             cf.commander.send_stop_setpoint()
+            cf.commander.send_notify_setpoint_stop()
 
         self._manoeuvres.start(Repeated("stop", send, None, period_s=STOP_PERIOD_S, repeats=STOP_REPEATS))
-        self._low_level_streaming = True  # the stop setpoint holds CRTP priority until released
 
     def emergency_stop(self) -> None:
         """Motors off and locked until a reboot (supervisor emergency stop)."""

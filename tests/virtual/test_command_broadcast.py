@@ -43,7 +43,8 @@ def test_takeoff_and_land_are_the_notify_then_the_high_level_command_with_group_
 
 
 def test_stop_and_keep_alive_are_the_firmware_commands():
-    assert encode_stop() == [bytes.fromhex("8c0300"), bytes.fromhex("7c00")]  # HL stop (mask 0), the stop setpoint
+    # HL stop (mask 0), the stop setpoint, the hand-over to the stopped planner
+    assert encode_stop() == [bytes.fromhex("8c0300"), bytes.fromhex("7c00"), NOTIFY]
     assert encode_keep_alive() == [bytes.fromhex("9d04")]  # supervisor p9/c1 CMD_EMERGENCY_STOP_WATCHDOG
 
 
@@ -81,12 +82,14 @@ def test_one_broadcast_takes_off_lands_and_stops_every_crazyflie_of_the_radio_an
             broadcaster.send_command(encode_land(0.5), repeat)
             assert swarm.wait_until(lambda: all(cf.true_position[2] < 0.05 for cf in swarm.crazyflies), 3.0)
             broadcaster.send_command(encode_stop(), repeat)
-            assert swarm.wait_until(lambda: swarm.radio_stats()[0]["command_broadcasts"] == 3 * 2 * 15, 2.0)
+            sent = (len(encode_takeoff(0.3, 0.5)) + len(encode_land(0.5)) + len(encode_stop())) * 15
+            assert sent == (2 + 2 + 3) * 15
+            assert swarm.wait_until(lambda: swarm.radio_stats()[0]["command_broadcasts"] == sent, 2.0)
         finally:
             broadcaster.close()
         stats = swarm.radio_stats()[0]
-        assert stats["broadcasts"] == 90 and stats["dropped_broadcasts"] == 0
-        assert all(cf.stats.broadcasts == 90 for cf in swarm.crazyflies)  # each repeat reached every one
+        assert stats["broadcasts"] == sent and stats["dropped_broadcasts"] == 0
+        assert all(cf.stats.broadcasts == sent for cf in swarm.crazyflies)  # each repeat reached every one
         assert not any(cf.high_level.active for cf in swarm.crazyflies)
         assert not any(cf.is_locked for cf in swarm.crazyflies)  # a stop is no emergency stop: no reboot needed
 
