@@ -95,10 +95,13 @@ class Supervisor:
         self.lock_reason = self.lock_reason or reason
 
     def request_arming(self, arm: bool, now: float) -> bool:
+        """F supervisorRequestArming: an arming needs the preflight checks passed; a disarm is always granted. A
+        vehicle disarmed while flying goes, as from an emergency stop, through ExceptFreeFall to Locked (F's
+        Flying state leaves on "not armed"; docs/lab-path.md §11)."""
         if arm and not self.can_be_armed:
             return False
         if self.flying and not arm:
-            return False
+            self.lock("disarmed in flight")
         self.armed = arm
         self.armed_at = now
         return True

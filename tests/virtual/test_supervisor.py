@@ -92,3 +92,19 @@ def test_a_landed_vehicle_has_no_commander_watchdog():
     t = _run(supervisor, t, t + IS_FLYING_HYSTERESIS_S + 0.1, thrust=False)
     assert not supervisor.flying
     assert supervisor.commander_watchdog(60.0) == 0 and not supervisor.locked
+
+
+def test_a_disarm_is_always_granted_and_in_flight_it_locks_the_vehicle():
+    """F supervisorRequestArming grants every disarm; Flying leaves on "not armed" for ExceptFreeFall, then Locked."""
+    grounded = Supervisor(auto_arm=False)
+    assert grounded.request_arming(True, now=0.0)
+    assert grounded.request_arming(False, now=0.1) and not grounded.armed and not grounded.locked
+
+    flying = Supervisor(auto_arm=False)
+    assert flying.request_arming(True, now=0.0)
+    _run(flying, 0.0, 1.0, thrust=True)
+    assert flying.flying
+    assert flying.request_arming(False, now=1.0), "a disarm in flight is granted, as F does"
+    assert not flying.armed and flying.locked and flying.lock_reason == "disarmed in flight"
+    _run(flying, 1.0, 1.1, thrust=False)
+    assert not flying.flying, "F's Locked state is not flying"
