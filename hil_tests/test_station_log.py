@@ -57,8 +57,11 @@ def flight_log(tmp_path_factory, toc_cache):
     have starved this one to 0-4 of its 10 steps (2 of 3 suite runs on 2026-12-17). Each 0-step flight was landed
     during its takeoff by the safety layer, as it must be, because the virtual lab sharing the loaded cores fell
     behind: 250 ms without a mocap frame, or a world in slow motion at the takeoff check. The mission phase, where
-    steps start, never came (BENCHMARKS.md, "a 3-vehicle flight with 0 policy steps"). Such a flight is flown again,
-    up to 3 times: these tests check the replay of a log, and step timing is bench_loop's and bench_scale's."""
+    steps start, never came (BENCHMARKS.md, "a 3-vehicle flight with 0 policy steps"). A clean-clone CI run the same
+    day saw the starved lab's other outcome: mocap at 30 Hz, and a vehicle the station stopped as locked by its
+    firmware, so the flight did not end ok. Either flight is flown again, up to 3 times, with a warning that names
+    what happened: these tests check the replay of a log, the station's outcomes under faults are
+    test_station_outcomes' and the fault campaign's, and step timing is bench_loop's and bench_scale's."""
     starved = []
     for attempt in range(3):
         path = tmp_path_factory.mktemp("flight") / "flight.mcap"
@@ -69,14 +72,16 @@ def flight_log(tmp_path_factory, toc_cache):
             path,
             on_tick=lambda _lab, _output, frozen=frozen: frozen.append(gc.get_freeze_count()),
         )
-        assert summary.ok, summary.events
         assert frozen and min(frozen) > 0, "every tick runs with the set-up frozen out of the collector"
         assert gc.get_freeze_count() == 0, "and the flight gives them back to it when it ends"
-        if summary.policy_steps >= MIN_STEPS:
+        if summary.ok and summary.policy_steps >= MIN_STEPS:
             return path
-        starved.append(f"attempt {attempt}: {summary.policy_steps} steps in {summary.ticks} ticks: {summary.events}")
+        starved.append(
+            f"attempt {attempt}: ok {summary.ok}, {summary.policy_steps} steps in {summary.ticks} ticks, "
+            f"modes {summary.final_modes}: {summary.events}"
+        )
         warnings.warn(f"a starved flight, flown again: {starved[-1]}", stacklevel=1)  # visible in the suite's summary
-    pytest.fail("every flight was starved of its policy steps:\n" + "\n".join(starved))
+    pytest.fail("no flight ended ok with its policy steps:\n" + "\n".join(starved))
 
 
 def test_replay_is_bit_identical_and_fast(flight_log):
