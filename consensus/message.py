@@ -175,14 +175,6 @@ class GPStateMessage:
         return cls(sender, sample_count, body[: upper_size(dim)], body[upper_size(dim) :], t_ns, version)
 
 
-def claimed_sender(payload: bytes) -> int | None:
-    """The sender a GP-state payload's header names, or None when it has no such header (the node refuses it,
-    by reason): read from the header alone, without decoding the sums."""
-    if len(payload) < _HEADER.size or payload[:4] != _MAGIC:
-        return None
-    return int(_HEADER.unpack_from(payload)[3])
-
-
 def validate_all(messages: Sequence[GPStateMessage], dim: int) -> list[MessageError | None]:
     """GPStateMessage.validate of each of `messages` for basis dimension `dim`: None (valid) or its refusal.
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cfswarm.consensus import GPNode, GPStateMessage, MessageError
-from cfswarm.consensus.message import claimed_sender, validate_all
+from cfswarm.consensus.message import validate_all
 from tests.consensus.gp_messages import changed_message, valid_message
 
 
@@ -25,14 +25,6 @@ def test_the_full_matrix_and_the_upper_triangle_round_trip_bit_for_bit(rng):
     message = GPStateMessage.decode(node.to_message(1).encode())
     assert np.array_equal(message.matrix(), node.sums.matrix)
     assert np.array_equal(message.matrix(), message.matrix().T)
-
-
-def test_claimed_sender_reads_the_header_alone(rng):
-    payload = valid_message(7, rng).encode()
-    assert claimed_sender(payload) == 7
-    assert claimed_sender(payload[:28]) == 7  # no sums needed
-    assert claimed_sender(b"XXXX" + payload[4:]) is None
-    assert claimed_sender(payload[:10]) is None
 
 
 def test_a_batch_gives_each_message_the_verdict_it_gets_alone(rng):
