@@ -172,9 +172,8 @@ class VirtualCrazyflie:
         self.commander = SetpointArbiter()
         self.high_level = HighLevelCommander()
         self.supervisor = Supervisor(auto_arm=not require_arming)
-        self._targets_of: tuple | None = (
-            None  # (setpoint, level_out, motors_on) this vehicle's targets were written for
-        )
+        # (setpoint, level_out, motors_on) this vehicle's physics targets were last written for
+        self._targets_of: tuple | None = None
         self.decks: frozenset[str] = frozenset()  # deck drivers detected at boot (their deck.* param reads 1)
         self.sessions: dict[tuple[str, int], Session] = {}
         self.power = platform.Power.ON
